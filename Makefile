@@ -1,0 +1,47 @@
+# sydebo: `make demo` and `make test` are the two commands (see README).
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+
+# Nothing is written outside the repository and /tmp.
+export MPLCONFIGDIR := /tmp/sydebo-$(USER)-mpl
+export XDG_CACHE_HOME := /tmp/sydebo-$(USER)-cache
+export XDG_CONFIG_HOME := /tmp/sydebo-$(USER)-config
+export XDG_DATA_HOME := /tmp/sydebo-$(USER)-data
+export JUPYTER_CONFIG_DIR := /tmp/sydebo-$(USER)-jupyter
+export JUPYTER_DATA_DIR := /tmp/sydebo-$(USER)-jupyter-data
+export IPYTHONDIR := /tmp/sydebo-$(USER)-ipython
+export PIP_CACHE_DIR := /tmp/sydebo-$(USER)-pip-cache
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: demo test test-slow bench clean
+
+# Runtime environment: torch first, on its own, then the pinned rest.
+$(VENV)/.runtime: requirements.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet torch==2.13.0
+	$(PIP) install --quiet -r requirements.txt
+	$(PIP) install --quiet --no-deps --no-build-isolation -e .
+	touch $@
+
+# Development environment: the runtime plus test oracles (Pinocchio, Crocoddyl, MuJoCo).
+$(VENV)/.dev: $(VENV)/.runtime requirements-dev.txt
+	$(PIP) install --quiet -r requirements-dev.txt
+	touch $@
+
+demo: $(VENV)/.runtime
+	$(PY) -m sydebo demo
+
+test: $(VENV)/.dev
+	$(PY) -m pytest -q
+
+test-slow: $(VENV)/.dev
+	$(PY) -m pytest -q -m slow
+
+bench: $(VENV)/.dev
+	$(PY) benchmarks/bench_dynamics.py
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,5 @@
+"""`python -m sydebo ...` -- see sydebo.cli."""
+
+from .cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,422 @@
+"""Batched rigid-body dynamics in PyTorch: RNEA, CRBA, forward dynamics, RK4 and its Jacobians.
+
+All functions take tensors with any leading batch dimensions ``[...]`` and the robot's dtype and
+device (float32/float64, CPU/CUDA); the state is ``x = (q, qd)`` ``[..., 2n]`` and the control
+``u = tau`` ``[..., n]``. The rigid-body model is the URDF's (no joint damping or friction, as in
+Pinocchio): ``M(q) qdd + b(q, qd) = tau`` with ``b`` the Coriolis, centrifugal and gravity torques.
+
+Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
+
+* ``rnea`` -- recursive Newton-Euler inverse dynamics;
+* ``mass_matrix`` -- composite rigid-body algorithm;
+* ``forward_dynamics`` -- ``qdd = M^-1 (tau - b)`` by a Cholesky factorisation written as vector
+  operations over the batch (LAPACK's per-matrix call costs more than the whole solve at n = 7);
+* ``forward_dynamics_derivatives`` -- analytic partial derivatives: RNEA differentiated in forward
+  mode along all 2n directions of (q, qd) at once (the tangent recursion of Carpentier & Mansard,
+  "Analytical derivatives of rigid body dynamics algorithms", RSS 2018, in body coordinates), then
+  ``d qdd/d(q, qd) = -M^-1 d rnea/d(q, qd)`` and ``d qdd/d tau = M^-1``;
+* ``rk4_step`` / ``rk4_jacobians`` -- explicit RK4 with zero-order-hold control, and its exact
+  Jacobians by the chain rule through the four stages (``stages="exact"``), or the cheaper
+  linearisation that evaluates the derivatives once, at the knot (``stages="first"``);
+* ``euler_step`` / ``euler_jacobians`` -- semi-implicit Euler (``qd' = qd + dt qdd``,
+  ``q' = q + dt qd'``), Crocoddyl's Euler scheme.
+
+The derivative method was chosen by measurement (docs/dynamics.md): autograd (``vmap(jacrev)``)
+and forward-mode ``jvp`` cost milliseconds per knot, central finite differences folded into the
+batch about 30 dynamics evaluations per stage; the analytic tangent recursion costs about as much
+as 3-4 dynamics evaluations per direction-block and is exact. Every function here is also
+differentiable by autograd (no in-place updates of autograd inputs).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .robot import RobotModel
+from .spatial import constants, cross_force, joint_transform, rotate_parameters_z
+
+
+class DynamicsInputError(ValueError):
+    """An input to a dynamics function has the wrong shape, dtype or device."""
+
+
+def check_vector(robot: RobotModel, name: str, value, size: int) -> torch.Tensor:
+    """Validate a [..., size] tensor against the robot's dtype/device (floats and lists are accepted)."""
+    if not isinstance(value, torch.Tensor):
+        value = torch.as_tensor(value, dtype=robot.dtype, device=robot.device)
+    if value.ndim == 0 or value.shape[-1] != size:
+        raise DynamicsInputError(f"{name} must have shape [..., {size}], got {list(value.shape)}")
+    if value.dtype != robot.dtype:
+        raise DynamicsInputError(
+            f"{name} has dtype {value.dtype} but the robot is {robot.dtype}; use robot.to(dtype=...) or cast {name}"
+        )
+    if value.device != robot.device:
+        raise DynamicsInputError(f"{name} is on {value.device} but the robot is on {robot.device}")
+    return value
+
+
+def _columns(robot: RobotModel, **vectors) -> tuple[torch.Size, list[torch.Tensor]]:
+    """Check [..., n] inputs, broadcast them, and return them batch-last as [n, M]."""
+    checked = [check_vector(robot, name, value, robot.nq) for name, value in vectors.items()]
+    batch = torch.broadcast_shapes(*(v.shape[:-1] for v in checked))
+    return batch, [v.expand(*batch, robot.nq).reshape(-1, robot.nq).T for v in checked]
+
+
+def _rows(columns: torch.Tensor, batch: torch.Size, *trailing: int) -> torch.Tensor:
+    """Batch-last [..., M] back to batch-first [*batch, ...]."""
+    return columns.movedim(-1, 0).reshape(*batch, *trailing)
+
+
+# All internal functions below are batch-last: q, qd, qdd, tau are [n, M]; spatial vectors [6, M].
+
+
+def _forward_pass(k, cos, sin, qd, qdd):
+    """RNEA's forward sweep: body velocities v_i, forces f_i, and X_i a_parent (the transported acceleration)."""
+    velocities, forces, transported = [], [], []
+    accelerations = []
+    for i, parent in enumerate(k.parents):
+        c, s = cos[i], sin[i]
+        if parent < 0:
+            xa = joint_transform(k.motion[i], k.gravity_acceleration, c, s)
+            v = k.unit_z * qd[i]
+        else:
+            xa = joint_transform(k.motion[i], accelerations[parent], c, s)
+            v = joint_transform(k.motion[i], velocities[parent], c, s) + k.unit_z * qd[i]
+        # a_i = X a_p + S qdd_i + v_i x S qd_i, and v x S = -(S x v)
+        a = xa + k.unit_z * qdd[i] - (k.z_cross @ v) * qd[i]
+        inertia = k.inertia[i]
+        velocities.append(v)
+        accelerations.append(a)
+        transported.append(xa)
+        forces.append(inertia @ a + cross_force(k, v, inertia @ v))
+    return velocities, forces, transported
+
+
+def _backward_pass(k, cos, sin, forces) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Accumulate body forces toward the base: tau_i = S^T f_i. Returns tau [n, M] and subtree forces."""
+    forces = list(forces)
+    for i in reversed(range(len(k.parents))):
+        parent = k.parents[i]
+        if parent >= 0:
+            forces[parent] = forces[parent] + joint_transform(k.force[i], forces[i], cos[i], sin[i])
+    return torch.stack([f[2] for f in forces]), forces
+
+
+def _inverse_dynamics(k, q, qd, qdd):
+    cos, sin = torch.cos(q), torch.sin(q)
+    _, forces, _ = _forward_pass(k, cos, sin, qd, qdd)
+    return _backward_pass(k, cos, sin, forces)[0]
+
+
+def rnea(robot: RobotModel, q, qd, qdd) -> torch.Tensor:
+    """Inverse dynamics tau = M(q) qdd + b(q, qd), [...] x [n] -> [..., n]."""
+    batch, (q, qd, qdd) = _columns(robot, q=q, qd=qd, qdd=qdd)
+    return _rows(_inverse_dynamics(constants(robot), q, qd, qdd), batch, robot.nq)
+
+
+def bias_forces(robot: RobotModel, q, qd) -> torch.Tensor:
+    """b(q, qd): Coriolis, centrifugal and gravity torques, [..., n]."""
+    return rnea(robot, q, qd, torch.zeros((), dtype=robot.dtype, device=robot.device).expand(robot.nq))
+
+
+def gravity_torques(robot: RobotModel, q) -> torch.Tensor:
+    """g(q): the torques that hold the arm still at q (quasi-static gravity compensation)."""
+    zero = torch.zeros((), dtype=robot.dtype, device=robot.device).expand(robot.nq)
+    return rnea(robot, q, zero, zero)
+
+
+def _mass_matrix(k, cos, sin) -> list[list[torch.Tensor | None]]:
+    """CRBA: entries M[i][j] as [M] tensors (None where zero)."""
+    n = len(k.parents)
+    composite = [k.inertia_params[i] for i in range(n)]
+    for i in reversed(range(n)):
+        parent = k.parents[i]
+        if parent >= 0:
+            rotated = rotate_parameters_z(composite[i].expand(10, cos.shape[1]), cos[i], sin[i])
+            composite[parent] = composite[parent] + k.inertia_to_parent[i] @ rotated
+    entries: list[list] = [[None] * n for _ in range(n)]
+    # Carry every column's force I^c_i S_i toward the base together: [6, columns, M].
+    carried: list[tuple[list[int], torch.Tensor] | None] = [None] * n
+    for i in reversed(range(n)):
+        own = (k.force_column @ composite[i].expand(10, cos.shape[1]))[:, None]
+        cols = [i]
+        forces = own
+        if carried[i] is not None:
+            cols = cols + carried[i][0]
+            forces = torch.cat((own, carried[i][1]), 1)
+        j = i
+        for col_index, col in enumerate(cols):
+            entries[j][col] = entries[col][j] = forces[2, col_index]
+        parent = k.parents[i]
+        if parent >= 0:
+            moved = joint_transform(k.force[i], forces, cos[i], sin[i])
+            if carried[parent] is None:
+                carried[parent] = (cols, moved)
+            else:
+                carried[parent] = (carried[parent][0] + cols, torch.cat((carried[parent][1], moved), 1))
+    return entries
+
+
+def _dense(entries, like: torch.Tensor) -> torch.Tensor:
+    zero = torch.zeros_like(like)
+    return torch.stack([torch.stack([e if e is not None else zero for e in row]) for row in entries])
+
+
+def mass_matrix(robot: RobotModel, q) -> torch.Tensor:
+    """Joint-space inertia matrix M(q), [..., n] -> [..., n, n]."""
+    batch, (q,) = _columns(robot, q=q)
+    entries = _mass_matrix(constants(robot), torch.cos(q), torch.sin(q))
+    return _rows(_dense(entries, q[0]), batch, robot.nq, robot.nq)
+
+
+def _cholesky(entries) -> list[list[torch.Tensor]]:
+    """Lower Cholesky factor of a batch of small SPD matrices given entry-wise ([M] tensors)."""
+    n = len(entries)
+    factor: list[list[torch.Tensor]] = [[None] * n for _ in range(n)]
+    zero = None
+    for j in range(n):
+        for i in range(j, n):
+            value = entries[i][j]
+            if value is None:
+                zero = zero if zero is not None else torch.zeros_like(entries[j][j])
+                value = zero
+            for p in range(j):
+                value = value - factor[i][p] * factor[j][p]
+            if i == j:
+                factor[j][j] = torch.sqrt(value)
+                inverse_pivot = 1.0 / factor[j][j]
+            else:
+                factor[i][j] = value * inverse_pivot
+    return factor
+
+
+def _cholesky_solve(factor, rhs: torch.Tensor) -> torch.Tensor:
+    """Solve L L^T X = rhs, rhs [n, ..., M] (rows); returns [n, ..., M]."""
+    n = len(factor)
+    forward: list[torch.Tensor] = []
+    for i in range(n):
+        row = rhs[i]
+        for p in range(i):
+            row = row - factor[i][p] * forward[p]
+        forward.append(row / factor[i][i])
+    solution: list[torch.Tensor] = [None] * n
+    for i in reversed(range(n)):
+        row = forward[i]
+        for p in range(i + 1, n):
+            row = row - factor[p][i] * solution[p]
+        solution[i] = row / factor[i][i]
+    return torch.stack(solution)
+
+
+def _forward_dynamics(k, q, qd, tau):
+    """qdd [n, M] and the Cholesky factor of M(q)."""
+    cos, sin = torch.cos(q), torch.sin(q)
+    _, forces, _ = _forward_pass(k, cos, sin, qd, torch.zeros_like(q))
+    bias = _backward_pass(k, cos, sin, forces)[0]
+    factor = _cholesky(_mass_matrix(k, cos, sin))
+    return _cholesky_solve(factor, tau - bias), factor
+
+
+def forward_dynamics(robot: RobotModel, q, qd, tau) -> torch.Tensor:
+    """qdd = M(q)^-1 (tau - b(q, qd)), [..., n] -> [..., n]."""
+    batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
+    return _rows(_forward_dynamics(constants(robot), q, qd, tau)[0], batch, robot.nq)
+
+
+def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
+    """Partials of RNEA, d tau/dq and d tau/dqd, each [n (torque), n (direction), M].
+
+    Forward-mode tangents along every direction at once. Direction 2j is q_j, 2j+1 is qd_j; a
+    body's velocity and acceleration depend only on its ancestors' directions, so their tangents
+    are [6, 2 * depth, M] (grown by one pair per joint); subtree forces use all 2n directions.
+    """
+    n = len(k.parents)
+    cos, sin = torch.cos(q), torch.sin(q)
+    velocities, forces, transported = _forward_pass(k, cos, sin, qd, qdd)
+    d_vel: list[torch.Tensor] = [None] * n
+    d_acc: list[torch.Tensor] = [None] * n
+    own_force_tangents = []
+    for i, parent in enumerate(k.parents):
+        c, s = cos[i], sin[i]
+        v, xa = velocities[i], transported[i]
+        s_cross_v = k.z_cross @ v
+        # New directions q_i (the joint turns: d(X m)/dq_i = -S x (X m)) and qd_i (adds S).
+        new_v = torch.stack((-s_cross_v, k.unit_z.expand_as(v)), 1)
+        new_a = torch.stack((-(k.z_cross @ xa), -s_cross_v), 1)
+        if parent < 0:
+            dv, da = new_v, new_a
+        else:
+            dv = torch.cat((joint_transform(k.motion[i], d_vel[parent], c, s), new_v), 1)
+            da = torch.cat((joint_transform(k.motion[i], d_acc[parent], c, s), new_a), 1)
+        da = da - (k.z_cross @ dv.reshape(6, -1)).reshape(dv.shape) * qd[i]
+        inertia = k.inertia[i]
+        i_dv = (inertia @ dv.reshape(6, -1)).reshape(dv.shape)
+        df = ((inertia @ da.reshape(6, -1)).reshape(da.shape) + cross_force(k, dv, (inertia @ v)[:, None])
+              + cross_force(k, v[:, None], i_dv))
+        d_vel[i], d_acc[i] = dv, da
+        own_force_tangents.append(df)
+    _, subtree_forces = _backward_pass(k, cos, sin, forces)
+    directions = [torch.tensor([d for j in k.ancestors[i] for d in (2 * j, 2 * j + 1)], device=q.device)
+                  for i in range(n)]
+    incoming: list[torch.Tensor | None] = [None] * n
+    d_tau = []
+    for i in reversed(range(n)):
+        own = own_force_tangents[i]
+        if incoming[i] is None:
+            total = own.new_zeros(6, 2 * n, own.shape[-1]).index_add(1, directions[i], own)
+        else:
+            total = incoming[i].index_add(1, directions[i], own)
+        d_tau.append(total[2])
+        parent = k.parents[i]
+        if parent >= 0:
+            c, s = cos[i], sin[i]
+            moved = joint_transform(k.force[i], total, c, s)
+            # d(X^T f_i)/dq_i = X^T (S x* f_i)
+            turn = joint_transform(k.force[i], k.z_cross @ subtree_forces[i], c, s)
+            moved = moved.index_add(1, directions[i][-2:-1], turn[:, None])
+            incoming[parent] = moved if incoming[parent] is None else incoming[parent] + moved
+    d_tau = torch.stack(d_tau[::-1])  # [n, 2n, M]
+    return d_tau[:, 0::2], d_tau[:, 1::2]
+
+
+def rnea_derivatives(robot: RobotModel, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
+    """Partial derivatives of inverse dynamics: (d tau/dq, d tau/dqd), each [..., n, n]."""
+    batch, (q, qd, qdd) = _columns(robot, q=q, qd=qd, qdd=qdd)
+    d_q, d_qd = _rnea_partials(constants(robot), q, qd, qdd)
+    n = robot.nq
+    return _rows(d_q, batch, n, n), _rows(d_qd, batch, n, n)
+
+
+def _forward_dynamics_partials(k, q, qd, tau):
+    """qdd [n, M] and d qdd/dq, d qdd/dqd, d qdd/dtau = M^-1, each [n, n, M]."""
+    n = q.shape[0]
+    qdd, factor = _forward_dynamics(k, q, qd, tau)
+    d_q, d_qd = _rnea_partials(k, q, qd, qdd)
+    eye = torch.eye(n, dtype=q.dtype, device=q.device)[..., None].expand(n, n, q.shape[1])
+    solved = _cholesky_solve(factor, torch.cat((-d_q, -d_qd, eye), 1))
+    return qdd, solved[:, :n], solved[:, n : 2 * n], solved[:, 2 * n :]
+
+
+def forward_dynamics_derivatives(robot: RobotModel, q, qd, tau):
+    """(qdd, d qdd/dq, d qdd/dqd, d qdd/dtau): [..., n] and three [..., n, n]."""
+    batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
+    n = robot.nq
+    qdd, d_q, d_qd, d_tau = _forward_dynamics_partials(constants(robot), q, qd, tau)
+    return (_rows(qdd, batch, n), _rows(d_q, batch, n, n), _rows(d_qd, batch, n, n), _rows(d_tau, batch, n, n))
+
+
+# --------------------------------------------------------------------------------------------------
+# Integrators
+
+
+def _state_and_control(robot: RobotModel, x, u, dt):
+    """Checked inputs: batch shape, x [2n, M], u [n, M] (batch-last) and dt [M]."""
+    x = check_vector(robot, "x", x, robot.nx)
+    u = check_vector(robot, "u", u, robot.nu)
+    batch = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    dt = torch.as_tensor(dt, dtype=robot.dtype, device=robot.device)
+    if not bool(torch.isfinite(dt).all()) or bool((dt <= 0).any()):
+        raise DynamicsInputError(f"dt must be positive and finite, got {dt.tolist()}")
+    try:
+        batch = torch.broadcast_shapes(batch, dt.shape)
+    except RuntimeError:
+        raise DynamicsInputError(f"dt of shape {list(dt.shape)} does not broadcast to the batch {list(batch)}") from None
+    x = x.expand(*batch, robot.nx).reshape(-1, robot.nx).T
+    u = u.expand(*batch, robot.nu).reshape(-1, robot.nu).T
+    return batch, x, u, dt.expand(batch).reshape(-1)
+
+
+def _state_derivative(k, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """xdot = (qd, qdd), [2n, M]."""
+    n = u.shape[0]
+    return torch.cat((x[n:], _forward_dynamics(k, x[:n], x[n:], u)[0]))
+
+
+def _stage_jacobian(k, x: torch.Tensor, u: torch.Tensor):
+    """xdot [2n, M] and the bottom rows of [A_c | B_c] batch-first, [M, n, 3n] = [dqdd/dq, dqdd/dqd, M^-1]."""
+    n = u.shape[0]
+    qdd, d_q, d_qd, d_tau = _forward_dynamics_partials(k, x[:n], x[n:], u)
+    return torch.cat((x[n:], qdd)), torch.cat((d_q, d_qd, d_tau), 1).permute(2, 0, 1)
+
+
+def _apply_a_c(bottom: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """A_c @ y for A_c = [[0, I], [dqdd/dq, dqdd/dqd]], y [M, 2n, k] (the top rows are y's velocity rows)."""
+    n = bottom.shape[1]
+    return torch.cat((y[:, n:], bottom[:, :, : 2 * n] @ y), 1)
+
+
+def _with_control_rows(bottom: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
+    """stage + [0 | B_c]: adds d xdot/du (zero velocity rows, M^-1 in the acceleration rows)."""
+    n = bottom.shape[1]
+    control = torch.cat((torch.zeros_like(bottom[:, :, 2 * n :]), bottom[:, :, 2 * n :]), 1)
+    return stage + torch.cat((torch.zeros_like(stage[:, :, : 2 * n]), control), -1)
+
+
+def rk4_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
+    """One explicit RK4 step with zero-order-hold u: [..., 2n], [..., n], dt -> [..., 2n]."""
+    batch, x, u, dt = _state_and_control(robot, x, u, dt)
+    k = constants(robot)
+    k1 = _state_derivative(k, x, u)
+    k2 = _state_derivative(k, x + 0.5 * dt * k1, u)
+    k3 = _state_derivative(k, x + 0.5 * dt * k2, u)
+    k4 = _state_derivative(k, x + dt * k3, u)
+    return _rows(x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), batch, robot.nx)
+
+
+def rk4_jacobians(robot: RobotModel, x, u, dt, stages: str = "exact") -> tuple[torch.Tensor, torch.Tensor]:
+    """Jacobians (A, B) of ``rk4_step``: [..., 2n, 2n] and [..., 2n, n].
+
+    ``stages="exact"``: the chain rule through all four stages, k_1 = f(x, u),
+    k_2 = f(x + dt/2 k_1, u), ..., each stage's derivatives at its own state -- the exact derivative
+    of the step. ``stages="first"``: all stage Jacobians taken at the knot,
+    A = sum_{j<=4} (dt A_c)^j / j!, B = dt sum_{j<=3} (dt A_c)^j / (j+1)! B_c -- one derivative
+    evaluation instead of four, an approximation (error O(dt^2) relative to the exact Jacobian)
+    that DDP can use as its linearisation while the rollout stays exact.
+    """
+    if stages not in ("exact", "first"):
+        raise ValueError(f"stages must be 'exact' or 'first', got {stages!r}")
+    batch, x, u, dt = _state_and_control(robot, x, u, dt)
+    k = constants(robot)
+    nx, nu = robot.nx, robot.nu
+    h = dt[:, None, None]
+    identity = torch.eye(nx, nx + nu, dtype=x.dtype, device=x.device).expand(x.shape[1], nx, nx + nu)
+    k1, bottom1 = _stage_jacobian(k, x, u)
+    if stages == "first":
+        # Horner: I + hA(I + hA/2 (I + hA/3 (I + hA/4))) on [I | 0], plus the control columns.
+        jac = identity
+        for order in (4, 3, 2):
+            jac = identity + (h / order) * _with_control_rows(bottom1, _apply_a_c(bottom1, jac))
+        jac = identity + h * _with_control_rows(bottom1, _apply_a_c(bottom1, jac))
+    else:
+        dk1 = _with_control_rows(bottom1, _apply_a_c(bottom1, identity))
+        k2 = _state_derivative(k, x + 0.5 * dt * k1, u)
+        _, bottom2 = _stage_jacobian(k, x + 0.5 * dt * k1, u)
+        dk2 = _with_control_rows(bottom2, _apply_a_c(bottom2, identity + 0.5 * h * dk1))
+        k3 = _state_derivative(k, x + 0.5 * dt * k2, u)
+        _, bottom3 = _stage_jacobian(k, x + 0.5 * dt * k2, u)
+        dk3 = _with_control_rows(bottom3, _apply_a_c(bottom3, identity + 0.5 * h * dk2))
+        _, bottom4 = _stage_jacobian(k, x + dt * k3, u)
+        dk4 = _with_control_rows(bottom4, _apply_a_c(bottom4, identity + h * dk3))
+        jac = identity + h / 6 * (dk1 + 2 * dk2 + 2 * dk3 + dk4)
+    return jac[..., :nx].reshape(*batch, nx, nx), jac[..., nx:].reshape(*batch, nx, nu)
+
+
+def euler_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
+    """Semi-implicit Euler: qd' = qd + dt qdd(x, u), q' = q + dt qd'."""
+    batch, x, u, dt = _state_and_control(robot, x, u, dt)
+    n = robot.nq
+    qd_next = x[n:] + dt * _forward_dynamics(constants(robot), x[:n], x[n:], u)[0]
+    return _rows(torch.cat((x[:n] + dt * qd_next, qd_next)), batch, robot.nx)
+
+
+def euler_jacobians(robot: RobotModel, x, u, dt) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact Jacobians (A, B) of ``euler_step``."""
+    batch, x, u, dt = _state_and_control(robot, x, u, dt)
+    n, nx, nu = robot.nq, robot.nx, robot.nu
+    _, bottom = _stage_jacobian(constants(robot), x, u)
+    h = dt[:, None, None]
+    identity = torch.eye(nx, nx + nu, dtype=x.dtype, device=x.device).expand(x.shape[1], nx, nx + nu)
+    d_qd_next = identity[:, n:] + h * bottom  # d qd'/d(x, u)
+    d_q_next = identity[:, :n] + h * d_qd_next
+    jac = torch.cat((d_q_next, d_qd_next), 1)
+    return jac[..., :nx].reshape(*batch, nx, nx), jac[..., nx:].reshape(*batch, nx, nu)

@@ -1,0 +1,231 @@
+"""Batched spatial algebra in *batch-last* layout, and a robot's constants in the form it needs.
+
+The dynamics algorithms work on columns: a motion vector (angular, linear) or force (moment, force)
+of a whole batch is one ``[6, M]`` tensor, optionally with a direction axis ``[6, T, M]``. Rows are
+contiguous over the batch, so every operation is a long vector operation and every constant
+transform is one matrix product over the batch.
+
+Each body frame is rotated internally so that its joint turns about the frame's z axis. A joint's
+motion transform parent -> child is then ``X(q) = Rz(q)^T X_T`` (``Rz`` applied to both 3-blocks),
+which is linear in (cos q, sin q): ``X(q) m = P_c cos q + P_s sin q + P_1`` with three constant
+6x6 blocks stacked as ``[18, 6]`` -- one matrix product and two fused multiply-adds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from .robot import RobotModel, skew
+
+# Rz(q) = cos q * _C + sin q * _S + _ONE
+_C = torch.diag(torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64))
+_S = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+_ONE = torch.diag(torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+
+
+def joint_transform(stacked: torch.Tensor, vectors: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Apply a q-dependent 6x6 transform given as stacked [18, 6] blocks to [6, ...] vectors."""
+    shape = vectors.shape
+    parts = (stacked @ vectors.reshape(6, -1)).reshape(3, *shape)
+    return torch.addcmul(torch.addcmul(parts[2], cos, parts[0]), sin, parts[1])
+
+
+def cross_force(k: "Constants", v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """v x* f for motion v = (w, u) and force f = (n, f), [6, ...] (broadcasting over the rest).
+
+    (w x n + u x f, w x f) written as sum(sign * left(v) * right(f)) over the 18 products of
+    the cross products: three matrix products and one multiply instead of ~30 small kernels.
+    """
+    shape_v, shape_f = v.shape, f.shape
+    left = (k.cross_left @ v.reshape(6, -1)).reshape(18, *shape_v[1:])
+    right = (k.cross_right @ f.reshape(6, -1)).reshape(18, *shape_f[1:])
+    products = left * right
+    return (k.cross_sum @ products.reshape(18, -1)).reshape(6, *products.shape[1:])
+
+
+def _cross_force_matrices() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Selection matrices of ``cross_force``: rows of v, rows of f, and the signed sum."""
+    # (a x b)_r = a[r+1] b[r+2] - a[r+2] b[r+1] (indices mod 3) within each 3-block.
+    left_rows = [1, 2, 0, 1, 2, 0, 2, 0, 1, 2, 0, 1, 4, 5, 3, 5, 3, 4]
+    right_rows = [2, 0, 1, 5, 3, 4, 1, 2, 0, 4, 5, 3, 5, 3, 4, 4, 5, 3]
+    left = torch.zeros(18, 6, dtype=torch.float64)
+    right = torch.zeros(18, 6, dtype=torch.float64)
+    left[range(18), left_rows] = 1.0
+    right[range(18), right_rows] = 1.0
+    signed_sum = torch.zeros(6, 18, dtype=torch.float64)
+    for r in range(6):
+        signed_sum[r, r], signed_sum[r, 6 + r] = 1.0, -1.0  # w x (n; f)
+    for r in range(3):
+        signed_sum[r, 12 + r], signed_sum[r, 15 + r] = 1.0, -1.0  # + u x f in the moment rows
+    return left, right, signed_sum
+
+
+def _rotation_to_z(axis: torch.Tensor) -> torch.Tensor:
+    """A rotation A with A @ e_z = axis (float64)."""
+    z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    v = torch.linalg.cross(z, axis)
+    c = float(z @ axis)
+    if v.norm() < 1e-12:
+        return torch.eye(3, dtype=torch.float64) if c > 0 else torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+    k = skew(v)
+    return torch.eye(3, dtype=torch.float64) + k + k @ k / (1 + c)
+
+
+def motion_transform(rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """6x6 X mapping motion vectors from frame P to frame C, C placed in P at (rotation, translation)."""
+    rt = rotation.T
+    zero = torch.zeros(3, 3, dtype=rotation.dtype)
+    return torch.cat([torch.cat([rt, zero], 1), torch.cat([-rt @ skew(translation), rt], 1)], 0)
+
+
+# Inertia parameters, the CRBA's composite-inertia representation: [Ixx, Iyy, Izz, Ixy, Ixz, Iyz,
+# hx, hy, hz, m] with I the rotational inertia about the body origin and h = m * COM.
+def inertia_parameters(spatial: torch.Tensor) -> torch.Tensor:
+    """[6, 6] Featherstone spatial inertia -> the 10 parameters."""
+    inertia, hx = spatial[:3, :3], spatial[:3, 3:]
+    h = torch.stack((hx[2, 1], hx[0, 2], hx[1, 0]))
+    return torch.cat((torch.stack((inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2],
+                                   inertia[1, 2])), h, spatial[3, 3:4]))
+
+
+def _move_parameters(params: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """Inertia parameters of a body re-expressed in a frame where the body frame sits at (R, t)."""
+    xx, yy, zz, xy, xz, yz = params[:6]
+    inertia = torch.stack((torch.stack((xx, xy, xz)), torch.stack((xy, yy, yz)), torch.stack((xz, yz, zz))))
+    h, m = params[6:9], params[9]
+    rh = rotation @ h
+    st = skew(translation)
+    moved = rotation @ inertia @ rotation.T - (skew(rh) @ st + st @ skew(rh) + m * st @ st)
+    h_new = rh + m * translation
+    return torch.cat((torch.stack((moved[0, 0], moved[1, 1], moved[2, 2], moved[0, 1], moved[0, 2], moved[1, 2])),
+                      h_new, m[None]))
+
+
+def rotate_parameters_z(params: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Inertia parameters [10, M] of a body rotated by Rz(q) about its z axis (joint frame view)."""
+    xx, yy, zz, xy, xz, yz, hx, hy, hz, m = params.unbind(0)
+    cos2, sin2 = cos * cos - sin * sin, 2 * cos * sin
+    mean, half_diff = 0.5 * (xx + yy), 0.5 * (xx - yy)
+    spread = half_diff * cos2 - xy * sin2
+    return torch.stack((mean + spread, mean - spread, zz, half_diff * sin2 + xy * cos2, cos * xz - sin * yz,
+                        sin * xz + cos * yz, cos * hx - sin * hy, sin * hx + cos * hy, hz, m), 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Constants:
+    """Per-body constants in the aligned body frames (joint axis = z), n bodies.
+
+    ``motion[i]``/``force[i]``: stacked [18, 6] blocks of the parent -> body-i motion transform and
+    the body-i -> parent force transform (see ``joint_transform``).
+    """
+
+    parents: tuple[int, ...]
+    ancestors: tuple[tuple[int, ...], ...]  # ancestors of each body including itself, root first
+    motion: torch.Tensor  # [n, 18, 6]
+    force: torch.Tensor  # [n, 18, 6]
+    inertia: torch.Tensor  # [n, 6, 6] spatial inertia in the aligned body frame
+    inertia_params: torch.Tensor  # [n, 10, 1]
+    inertia_to_parent: torch.Tensor  # [n, 10, 10] joint-frame parameters -> parent-frame parameters
+    force_column: torch.Tensor  # [6, 10] parameters -> I S (the CRBA's force column)
+    z_cross: torch.Tensor  # [6, 6] the matrix of S x (and S x*) for S = (e_z, 0)
+    cross_left: torch.Tensor  # [18, 6] see ``cross_force``
+    cross_right: torch.Tensor  # [18, 6]
+    cross_sum: torch.Tensor  # [6, 18]
+    unit_z: torch.Tensor  # [6, 1] S
+    gravity_acceleration: torch.Tensor  # [6, 1] base acceleration -g (gravity as a base acceleration)
+    align: torch.Tensor  # [n, 3, 3] aligned frame axes in URDF body coordinates
+    rotation: torch.Tensor  # [n, 3, 3] joint placement at q = 0 (aligned frames)
+    translation: torch.Tensor  # [n, 3]
+
+
+_CACHE: dict[tuple, tuple[RobotModel, Constants]] = {}
+
+
+def constants(robot: RobotModel) -> Constants:
+    """The robot's constants for the spatial algorithms (cached per robot object)."""
+    key = id(robot)
+    cached = _CACHE.get(key)
+    if cached is not None and cached[0] is robot:
+        return cached[1]
+    f64 = torch.float64
+    align = torch.stack([_rotation_to_z(a) for a in robot.axis.to("cpu", f64)])
+    blocks = [torch.block_diag(b, b) for b in (_C, _S, _ONE)]
+    motions, forces, inertias, params, moves, rotations, translations, ancestors = [], [], [], [], [], [], [], []
+    for i, parent in enumerate(robot.parents):
+        a_parent = align[parent] if parent >= 0 else torch.eye(3, dtype=f64)
+        rotation = a_parent.T @ robot.joint_rotation[i].to("cpu", f64) @ align[i]
+        translation = a_parent.T @ robot.joint_translation[i].to("cpu", f64)
+        xt = motion_transform(rotation, translation)
+        motions.append(torch.cat([b.T @ xt for b in blocks]))  # Rz^T X_T
+        forces.append(torch.cat([xt.T @ b for b in blocks]))  # X_T^T Rz
+        big_a = torch.block_diag(align[i], align[i])
+        inertia = big_a.T @ robot.spatial_inertia[i].to("cpu", f64) @ big_a
+        inertias.append(inertia)
+        params.append(inertia_parameters(inertia))
+        basis = torch.eye(10, dtype=f64)
+        moves.append(torch.stack([_move_parameters(e, rotation, translation) for e in basis], 1))
+        rotations.append(rotation)
+        translations.append(translation)
+        ancestors.append((ancestors[parent] if parent >= 0 else ()) + (i,))
+    force_column = torch.zeros(6, 10, dtype=f64)
+    force_column[0, 4] = force_column[1, 5] = force_column[2, 2] = force_column[4, 6] = 1.0  # Ixz, Iyz, Izz, hx
+    force_column[3, 7] = -1.0  # -hy
+    z_cross = torch.block_diag(_S, _S)
+    unit_z = torch.tensor([[0.0], [0.0], [1.0], [0.0], [0.0], [0.0]], dtype=f64)
+    gravity = torch.cat([torch.zeros(3, dtype=f64), -robot.gravity.to("cpu", f64)])[:, None]
+    to = dict(dtype=robot.dtype, device=robot.device)
+    cross_left, cross_right, cross_sum = _cross_force_matrices()
+    result = Constants(
+        parents=robot.parents,
+        ancestors=tuple(ancestors),
+        motion=torch.stack(motions).to(**to),
+        force=torch.stack(forces).to(**to),
+        inertia=torch.stack(inertias).to(**to),
+        inertia_params=torch.stack(params)[..., None].to(**to),
+        inertia_to_parent=torch.stack(moves).to(**to),
+        force_column=force_column.to(**to),
+        z_cross=z_cross.to(**to),
+        cross_left=cross_left.to(**to),
+        cross_right=cross_right.to(**to),
+        cross_sum=cross_sum.to(**to),
+        unit_z=unit_z.to(**to),
+        gravity_acceleration=gravity.to(**to),
+        align=align.to(**to),
+        rotation=torch.stack(rotations).to(**to),
+        translation=torch.stack(translations).to(**to),
+    )
+    _CACHE[key] = (robot, result)
+    return result
+
+
+def angle_of_rotation(rotation: torch.Tensor) -> torch.Tensor:
+    """Rotation angle in [0, pi] of [..., 3, 3] matrices (robust near 0 and pi)."""
+    skew_part = rotation - rotation.transpose(-1, -2)
+    sin2 = torch.stack((skew_part[..., 2, 1], skew_part[..., 0, 2], skew_part[..., 1, 0]), -1).norm(dim=-1)
+    cos2 = rotation.diagonal(dim1=-2, dim2=-1).sum(-1) - 1
+    return torch.atan2(sin2, cos2)
+
+
+def rotation_log(rotation: torch.Tensor) -> torch.Tensor:
+    """so(3) logarithm: [..., 3, 3] -> rotation vectors [..., 3] (angle * axis), angle in [0, pi]."""
+    angle = angle_of_rotation(rotation)
+    skew_part = rotation - rotation.transpose(-1, -2)
+    vee = 0.5 * torch.stack((skew_part[..., 2, 1], skew_part[..., 0, 2], skew_part[..., 1, 0]), -1)
+    sin = torch.sin(angle)
+    small = angle < 1e-6
+    scale = torch.where(small, torch.ones_like(angle), angle / torch.where(small, torch.ones_like(sin), sin))
+    log = vee * scale[..., None]
+    # Near pi the antisymmetric part vanishes: take the axis from the symmetric part instead.
+    near_pi = angle > math.pi - 1e-3
+    if bool(near_pi.any()):
+        eye = torch.eye(3, dtype=rotation.dtype, device=rotation.device)
+        sym = 0.5 * (rotation + rotation.transpose(-1, -2)) - torch.cos(angle)[..., None, None] * eye
+        column = sym.abs().sum(-2).argmax(-1)
+        axis = torch.take_along_dim(sym, column[..., None, None].expand(*column.shape, 3, 1), -1)[..., 0]
+        axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        axis = torch.where((axis * vee).sum(-1, keepdim=True) < 0, -axis, axis)
+        log = torch.where(near_pi[..., None], axis * angle[..., None], log)
+    return log
