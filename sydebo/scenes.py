@@ -1,0 +1,557 @@
+"""Scenes: the physical set-up of a sorting task (robot base, tables or belt, bins, boxes).
+
+Frames and units, used throughout:
+
+* All poses are in the **world frame**: x points forward from the robot, y to its left, z up. Lengths are
+  in metres, angles in radians, velocities in m/s, times in seconds.
+* A box's ``position`` is the world position of its **centre**; ``yaw`` rotates its own frame about the
+  world z axis, and ``size`` is its full extent along its own x, y, z axes. A box at rest sits on a
+  support surface, so its centre is at ``surface.top_z + size[2] / 2``.
+* Boxes on a belt are given at time 0 and move with the belt's constant velocity
+  (:meth:`Scene.box_position_at`).
+* Tables and the belt are horizontal slabs: ``centre`` is the world xy of the middle of their top
+  face, ``size`` its extent along the surface's own x and y, ``top_z`` the height of the top face.
+* A bin's ``centre`` is the world xy of the middle of its bottom, ``bottom_z`` the height of that
+  bottom, ``size`` the bin's outer extent (depth, width, height) in its own frame.
+
+Built-in scenes live in ``data/scenes/<name>.yaml`` (the paper's clutter and conveyor set-ups); the
+generators below make scenes of N boxes for the scalability benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+SCENES_DIR = DATA_DIR / "scenes"
+
+COLOURS = ("red", "black")
+TABLE_ROLES = ("init", "goal", "free", "robot")
+
+# How far a box bottom may sit from its support's top face and still count as resting on it (m).
+REST_TOLERANCE = 2e-3
+# Boxes may touch; they overlap when they interpenetrate by more than this (m).
+OVERLAP_TOLERANCE = 1e-6
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+class SceneError(ValueError):
+    """A scene that is inconsistent: unknown colour, overlapping boxes, a box in mid-air, ..."""
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry
+# --------------------------------------------------------------------------------------------
+def axes_xy(yaw: float) -> np.ndarray:
+    """The x and y axes of a frame rotated by ``yaw`` about world z, in world xy, as rows."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, s], [-s, c]])
+
+
+@dataclass(frozen=True)
+class OrientedBox:
+    """A solid box whose own z axis is the world z axis.
+
+    ``centre`` (world, m), ``size`` (full extent along its own axes, m) and ``yaw`` (rad about world z).
+    """
+
+    centre: Vec3
+    size: Vec3
+    yaw: float = 0.0
+
+    def axes_xy(self) -> np.ndarray:
+        """The box's own x and y axes in world xy, as rows of a 2x2 array."""
+        return axes_xy(self.yaw)
+
+    def corners_xy(self) -> np.ndarray:
+        """The four footprint corners in world xy, shape (4, 2)."""
+        half = np.array(self.size[:2]) / 2
+        signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]])
+        return np.array(self.centre[:2]) + (signs * half) @ self.axes_xy()
+
+    def z_range(self) -> tuple[float, float]:
+        return self.centre[2] - self.size[2] / 2, self.centre[2] + self.size[2] / 2
+
+    def overlaps(self, other: "OrientedBox", tolerance: float = OVERLAP_TOLERANCE) -> bool:
+        """True when the two solids share a volume thicker than ``tolerance`` (touching is not overlap).
+
+        Separating-axis test: the vertical axis plus the two footprint axes of each box.
+        """
+        (lo_a, hi_a), (lo_b, hi_b) = self.z_range(), other.z_range()
+        if min(hi_a, hi_b) - max(lo_a, lo_b) <= tolerance:
+            return False
+        corners_a, corners_b = self.corners_xy(), other.corners_xy()
+        for axis in np.vstack([self.axes_xy(), other.axes_xy()]):
+            proj_a, proj_b = corners_a @ axis, corners_b @ axis
+            if min(proj_a.max(), proj_b.max()) - max(proj_a.min(), proj_b.min()) <= tolerance:
+                return False
+        return True
+
+
+# --------------------------------------------------------------------------------------------
+# Scene parts
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Robot:
+    """The arm's base. ``position`` is the world position of the base frame (the first joint's mount),
+    ``yaw`` its heading; ``reach`` the horizontal distance from the base axis within which the gripper
+    can place an object (IIWA7: about 0.8 m, notes §4.6)."""
+
+    name: str = "iiwa"
+    model: str = "iiwa7"
+    position: Vec3 = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    reach: float = 0.8
+
+    def forward_xy(self) -> np.ndarray:
+        """The base frame's x axis in world xy: the direction a side approach travels."""
+        return np.array([math.cos(self.yaw), math.sin(self.yaw)])
+
+
+@dataclass(frozen=True, kw_only=True)
+class Surface:
+    """A horizontal slab objects rest on (see the module docstring for the frame)."""
+
+    name: str
+    centre: Vec2
+    size: Vec2
+    top_z: float
+    yaw: float = 0.0
+    thickness: float = 0.02
+
+    def contains_xy(self, xy: Sequence[float]) -> bool:
+        """Whether a world xy point lies over the top face."""
+        local = (np.asarray(xy, dtype=float) - self.centre) @ axes_xy(self.yaw).T
+        return bool(np.all(np.abs(local) <= np.array(self.size) / 2 + 1e-9))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Table(Surface):
+    """A table. ``role``: ``init`` (where the clutter starts), ``goal``, ``free`` (where obstructing
+    boxes are put away) or ``robot`` (the robot's own mount, never a PDDL object)."""
+
+    role: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Belt(Surface):
+    """A conveyor belt moving every box on it with the constant world ``velocity`` (m/s)."""
+
+    velocity: Vec3
+
+
+@dataclass(frozen=True)
+class Bin:
+    """An open bin (see the module docstring for its frame)."""
+
+    name: str
+    centre: Vec2
+    bottom_z: float
+    size: Vec3
+    yaw: float = 0.0
+
+    @property
+    def rim_z(self) -> float:
+        return self.bottom_z + self.size[2]
+
+    def solid(self) -> OrientedBox:
+        return OrientedBox((*self.centre, self.bottom_z + self.size[2] / 2), self.size, self.yaw)
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box to sort. ``target`` optionally fixes its destination (a table or bin name) where the
+    scene's colour rule alone would choose differently; it must be one the rule allows."""
+
+    name: str
+    colour: str
+    size: Vec3
+    position: Vec3
+    yaw: float = 0.0
+    target: str | None = None
+
+    def solid(self) -> OrientedBox:
+        return OrientedBox(self.position, self.size, self.yaw)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete sorting set-up. ``sorting`` maps each colour to the destinations (table or bin
+    names) its boxes go to; an empty list means boxes of that colour have no goal of their own and are
+    only moved (to a free table) when they are in the way. Validated on construction."""
+
+    name: str
+    robot: Robot
+    boxes: tuple[Box, ...]
+    sorting: Mapping[str, tuple[str, ...]]
+    tables: tuple[Table, ...] = ()
+    belt: Belt | None = None
+    bins: tuple[Bin, ...] = ()
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # -- look-ups --------------------------------------------------------------------------
+    @property
+    def scenario(self) -> str:
+        """``"conveyor"`` when the scene has a belt, else ``"sorting"`` (sorting in clutter)."""
+        return "conveyor" if self.belt is not None else "sorting"
+
+    def box(self, name: str) -> Box:
+        for box in self.boxes:
+            if box.name == name:
+                return box
+        raise KeyError(f"scene {self.name!r} has no box {name!r}")
+
+    def surfaces(self) -> tuple[Surface, ...]:
+        return self.tables + ((self.belt,) if self.belt is not None else ())
+
+    def support_of(self, box: Box) -> Surface:
+        """The surface the box rests on (its bottom on the top face, its centre over it)."""
+        bottom = box.position[2] - box.size[2] / 2
+        for surface in self.surfaces():
+            if abs(bottom - surface.top_z) <= REST_TOLERANCE and surface.contains_xy(box.position[:2]):
+                return surface
+        raise SceneError(
+            f"scene {self.name!r}: box {box.name} (bottom at z={bottom:.4f} m, xy={box.position[:2]}) "
+            "does not rest on any table or belt"
+        )
+
+    def tables_with_role(self, role: str) -> tuple[Table, ...]:
+        return tuple(table for table in self.tables if table.role == role)
+
+    def box_position_at(self, name: str, time: float) -> Vec3:
+        """World position of a box's centre at ``time`` (s), assuming it has not been touched: boxes on
+        the belt move with it at constant velocity, others stay put."""
+        box = self.box(name)
+        if self.belt is None or self.support_of(box) is not self.belt:
+            return box.position
+        return tuple(p + v * time for p, v in zip(box.position, self.belt.velocity))
+
+    def is_reachable(self, bin_: Bin) -> bool:
+        """A bin is reachable when the nearest point of its footprint lies within the robot's reach
+        (horizontal distance from the base axis); bins beyond it can only be thrown into."""
+        centre = np.array(bin_.centre)
+        base = np.array(self.robot.position[:2])
+        # Nearest footprint point: clamp the base into the footprint in the bin's own frame.
+        axes = bin_.solid().axes_xy()
+        local = np.clip((base - centre) @ axes.T, -np.array(bin_.size[:2]) / 2, np.array(bin_.size[:2]) / 2)
+        nearest = centre + local @ axes
+        return float(np.linalg.norm(nearest - base)) <= self.robot.reach
+
+    def graspable(self, box: Box, open_width: float) -> bool:
+        """A box fits the open gripper when its narrower horizontal side is at most ``open_width``;
+        larger boxes can only be pushed."""
+        return min(box.size[:2]) <= open_width
+
+    def destination_names(self) -> set[str]:
+        return {table.name for table in self.tables} | {bin_.name for bin_ in self.bins}
+
+
+def _validate(scene: Scene) -> None:
+    names = [box.name for box in scene.boxes]
+    duplicates = sorted({name for name in names if names.count(name) > 1})
+    if duplicates:
+        raise SceneError(f"scene {scene.name!r}: duplicate box names {duplicates}")
+    for box in scene.boxes:
+        if box.colour not in COLOURS:
+            raise SceneError(
+                f"scene {scene.name!r}: box {box.name} has unknown colour {box.colour!r} "
+                f"(known: {', '.join(COLOURS)})"
+            )
+        if min(box.size) <= 0:
+            raise SceneError(f"scene {scene.name!r}: box {box.name} has a non-positive size {box.size}")
+        scene.support_of(box)  # raises when the box floats or sinks
+    for table in scene.tables:
+        if table.role not in TABLE_ROLES:
+            raise SceneError(
+                f"scene {scene.name!r}: table {table.name} has unknown role {table.role!r} "
+                f"(known: {', '.join(TABLE_ROLES)})"
+            )
+    _check_overlaps(scene)
+    destinations = scene.destination_names()
+    for colour, targets in scene.sorting.items():
+        if colour not in COLOURS:
+            raise SceneError(f"scene {scene.name!r}: sorting rule for unknown colour {colour!r}")
+        unknown = [target for target in targets if target not in destinations]
+        if unknown:
+            raise SceneError(f"scene {scene.name!r}: sorting rule for {colour} names unknown places {unknown}")
+    for box in scene.boxes:
+        if box.target is not None and box.target not in scene.sorting.get(box.colour, ()):
+            raise SceneError(
+                f"scene {scene.name!r}: box {box.name} targets {box.target!r}, which the rule for "
+                f"{box.colour} boxes does not allow (allowed: {list(scene.sorting.get(box.colour, ()))})"
+            )
+
+
+def _check_overlaps(scene: Scene) -> None:
+    solids = [box.solid() for box in scene.boxes]
+    centres = np.array([solid.centre for solid in solids]).reshape(-1, 3)
+    radii = np.array([np.linalg.norm(solid.size) / 2 for solid in solids])
+    # Only pairs whose bounding spheres meet need the exact test.
+    close = np.linalg.norm(centres[:, None] - centres[None], axis=-1) < radii[:, None] + radii[None]
+    for i, j in zip(*np.nonzero(np.triu(close, k=1))):
+        if solids[i].overlaps(solids[j]):
+            raise SceneError(f"scene {scene.name!r}: boxes {scene.boxes[i].name} and {scene.boxes[j].name} overlap")
+
+
+# --------------------------------------------------------------------------------------------
+# YAML I/O
+# --------------------------------------------------------------------------------------------
+def load_scene(name_or_path: str | Path) -> Scene:
+    """Load a built-in scene by name (``"clutter"``, ``"conveyor"``: ``data/scenes/<name>.yaml``) or a
+    YAML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = SCENES_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            known = sorted(p.stem for p in SCENES_DIR.glob("*.yaml"))
+            raise SceneError(f"unknown scene {str(name_or_path)!r}: not a file, and not one of {known}")
+    with open(path, encoding="utf-8") as stream:
+        data = yaml.safe_load(stream)
+    try:
+        return scene_from_dict(data)
+    except (KeyError, TypeError) as error:
+        raise SceneError(f"{path}: malformed scene ({error!r})") from error
+
+
+def save_scene(scene: Scene, path: str | Path) -> None:
+    """Write a scene as YAML (loads back equal with :func:`load_scene`)."""
+    with open(path, "w", encoding="utf-8") as stream:
+        yaml.safe_dump(scene_to_dict(scene), stream, sort_keys=False, default_flow_style=None)
+
+
+def scene_from_dict(data: Mapping[str, Any]) -> Scene:
+    def vec(values: Sequence[float]) -> tuple[float, ...]:
+        return tuple(float(v) for v in values)
+
+    def surface_fields(item: Mapping[str, Any]) -> dict[str, Any]:
+        return dict(
+            name=item["name"],
+            centre=vec(item["centre"]),
+            size=vec(item["size"]),
+            top_z=float(item["top_z"]),
+            yaw=float(item.get("yaw", 0.0)),
+            thickness=float(item.get("thickness", 0.02)),
+        )
+
+    robot = data["robot"]
+    belt = data.get("belt")
+    return Scene(
+        name=data["name"],
+        description=data.get("description", ""),
+        robot=Robot(
+            name=robot["name"],
+            model=robot["model"],
+            position=vec(robot["position"]),
+            yaw=float(robot.get("yaw", 0.0)),
+            reach=float(robot["reach"]),
+        ),
+        tables=tuple(Table(role=item["role"], **surface_fields(item)) for item in data.get("tables", ())),
+        belt=None if belt is None else Belt(velocity=vec(belt["velocity"]), **surface_fields(belt)),
+        bins=tuple(
+            Bin(
+                name=item["name"],
+                centre=vec(item["centre"]),
+                bottom_z=float(item["bottom_z"]),
+                size=vec(item["size"]),
+                yaw=float(item.get("yaw", 0.0)),
+            )
+            for item in data.get("bins", ())
+        ),
+        boxes=tuple(
+            Box(
+                name=item["name"],
+                colour=item["colour"],
+                size=vec(item["size"]),
+                position=vec(item["position"]),
+                yaw=float(item.get("yaw", 0.0)),
+                target=item.get("target"),
+            )
+            for item in data["boxes"]
+        ),
+        sorting={colour: tuple(targets) for colour, targets in data["sorting"].items()},
+    )
+
+
+def scene_to_dict(scene: Scene) -> dict[str, Any]:
+    def surface_dict(surface: Surface) -> dict[str, Any]:
+        return dict(
+            name=surface.name,
+            centre=list(surface.centre),
+            size=list(surface.size),
+            top_z=surface.top_z,
+            yaw=surface.yaw,
+            thickness=surface.thickness,
+        )
+
+    data: dict[str, Any] = dict(name=scene.name, description=scene.description)
+    robot = scene.robot
+    data["robot"] = dict(
+        name=robot.name, model=robot.model, position=list(robot.position), yaw=robot.yaw, reach=robot.reach
+    )
+    data["tables"] = [dict(surface_dict(table), role=table.role) for table in scene.tables]
+    if scene.belt is not None:
+        data["belt"] = dict(surface_dict(scene.belt), velocity=list(scene.belt.velocity))
+    data["bins"] = [
+        dict(name=b.name, centre=list(b.centre), bottom_z=b.bottom_z, size=list(b.size), yaw=b.yaw)
+        for b in scene.bins
+    ]
+    data["boxes"] = [
+        {
+            "name": box.name,
+            "colour": box.colour,
+            "size": list(box.size),
+            "position": list(box.position),
+            "yaw": box.yaw,
+            **({"target": box.target} if box.target is not None else {}),
+        }
+        for box in scene.boxes
+    ]
+    data["sorting"] = {colour: list(targets) for colour, targets in scene.sorting.items()}
+    return data
+
+
+# --------------------------------------------------------------------------------------------
+# Generators for the scalability experiment
+# --------------------------------------------------------------------------------------------
+# Physical box sizes (notes §6.3): x, y, z in metres.
+RED_BLOCK_SIZE: Vec3 = (0.06, 0.06, 0.17)
+BLACK_BOX_SIZE: Vec3 = (0.065, 0.055, 0.17)
+LARGE_BOX_SIZE: Vec3 = (0.18, 0.18, 0.2)
+
+# Generated layouts. Within a group, boxes stand in a row along the robot's forward axis, ROW_PITCH
+# apart: close enough that each one sits in the side-approach corridor of the next one out, far enough
+# that it does not reach the one after that. Groups stand GROUP_GAP (x) / LANE_PITCH (y) apart, clear
+# of every approach volume of their neighbours (see sydebo.symbolic.obstruction).
+ROW_PITCH = 0.10
+GROUP_GAP = 0.30
+LANE_PITCH = 0.22
+BELT_PITCH = 0.45  # along the belt, between groups (the paper's blocks are 0.45-0.65 m apart)
+BELT_LANE_PITCH = 0.15  # across the belt, within a group (the paper's box_1/box_2 pair)
+JITTER = 0.005  # seeded positional noise, small against every margin above
+
+
+def _group_sizes(n_boxes: int, group_size: int) -> list[int]:
+    if n_boxes < 1 or group_size < 1:
+        raise ValueError(f"need n_boxes >= 1 and group_size >= 1, got {n_boxes}, {group_size}")
+    full, rest = divmod(n_boxes, group_size)
+    return [group_size] * full + ([rest] if rest else [])
+
+
+def generate_clutter_scene(n_boxes: int, seed: int = 0, group_size: int = 1) -> Scene:
+    """A clutter scene of ``n_boxes`` boxes in obstruction groups of ``group_size``.
+
+    Each group is one red box (the goal) with ``group_size - 1`` black boxes in a row in front of it,
+    between it and the robot, so that each blocks the next one's approach: a chain. ``group_size=1``
+    makes every box a decoupled red goal; larger groups couple more boxes per subtask. Groups are laid
+    out on a grid over one large init table (sized to fit; reach is ignored, this is for the symbolic
+    benchmark). ``seed`` jitters positions by a few millimetres without changing the pattern.
+    """
+    rng = np.random.default_rng(seed)
+    sizes = _group_sizes(n_boxes, group_size)
+    lanes = max(1, math.ceil(math.sqrt(len(sizes))))
+    depth = group_size * ROW_PITCH + GROUP_GAP
+    table_top = 0.736  # as in the built-in clutter scene
+    boxes = []
+    for group, members in enumerate(sizes):
+        row, lane = divmod(group, lanes)
+        far_x = 0.6 + row * depth + (group_size - 1) * ROW_PITCH
+        y = (lane - (lanes - 1) / 2) * LANE_PITCH
+        for k in range(members):  # k = 0 is the red goal box, furthest from the robot
+            size = RED_BLOCK_SIZE if k == 0 else BLACK_BOX_SIZE
+            dx, dy = (float(v) for v in rng.uniform(-JITTER, JITTER, size=2))
+            boxes.append(
+                Box(
+                    name=f"box_{len(boxes)}",
+                    colour="red" if k == 0 else "black",
+                    size=size,
+                    position=(far_x - k * ROW_PITCH + dx, y + dy, table_top + size[2] / 2),
+                )
+            )
+    rows = math.ceil(len(sizes) / lanes)
+    length_x = rows * depth + 0.1  # from 0.1 m before the nearest row to past the farthest one
+    width_y = lanes * LANE_PITCH
+    tables = (
+        Table(name="table_0", role="init", centre=(0.5 + length_x / 2, 0.0), size=(length_x, width_y), top_z=table_top),
+        Table(name="table_1", role="goal", centre=(0.0, width_y / 2 + 0.4), size=(0.7112, 0.762), top_z=table_top),
+        Table(name="table_2", role="free", centre=(0.0, -width_y / 2 - 0.4), size=(0.7112, 0.762), top_z=table_top),
+    )
+    return Scene(
+        name=f"clutter_{n_boxes}_g{group_size}_s{seed}",
+        description=f"generated clutter: {n_boxes} boxes in obstruction chains of {group_size} (seed {seed})",
+        robot=Robot(position=(-0.2, 0.0, 0.7645)),
+        tables=tables,
+        boxes=tuple(boxes),
+        sorting={"red": ("table_1",), "black": ()},
+    )
+
+
+def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) -> Scene:
+    """A conveyor scene like the paper's: ``n_boxes`` small boxes (red and black alternating by group)
+    on a belt at 0.033 m/s, in groups of ``group_size`` that arrive side by side (the nearer box blocks
+    the side approach to the farther one, like the paper's box_1/box_2). Bins as in the built-in scene.
+    """
+    if group_size > 2:
+        raise ValueError("a 0.4 m belt fits at most two boxes side by side")
+    rng = np.random.default_rng(seed)
+    base = load_scene("conveyor")
+    sizes = _group_sizes(n_boxes, group_size)
+    # Stretch the belt so that it carries every group, from 5 m downstream of the robot on.
+    upstream_end = 0.5 + len(sizes) * BELT_PITCH + 5.0
+    belt = replace(base.belt, centre=(base.belt.centre[0], (5.0 - upstream_end) / 2), size=(base.belt.size[0], 5.0 + upstream_end))
+    boxes = []
+    for group, members in enumerate(sizes):
+        y = -0.5 - group * BELT_PITCH
+        colour = "red" if group % 2 == 0 else "black"
+        for k in range(members):  # k = 0 is the far lane
+            size = RED_BLOCK_SIZE if colour == "red" else BLACK_BOX_SIZE
+            dx, dy = (float(v) for v in rng.uniform(-JITTER, JITTER, size=2))
+            x = belt.centre[0] + (BELT_LANE_PITCH / 2 if members > 1 else 0.0) - k * BELT_LANE_PITCH
+            boxes.append(
+                Box(
+                    name=f"box_{len(boxes)}",
+                    colour=colour,
+                    size=size,
+                    position=(x + dx, y + dy, belt.top_z + size[2] / 2),
+                )
+            )
+    return replace(
+        base,
+        name=f"conveyor_{n_boxes}_g{group_size}_s{seed}",
+        description=f"generated conveyor: {n_boxes} boxes in side-by-side groups of {group_size} (seed {seed})",
+        belt=belt,
+        boxes=tuple(boxes),
+    )
+
+
+__all__ = [
+    "BLACK_BOX_SIZE",
+    "Belt",
+    "Bin",
+    "Box",
+    "COLOURS",
+    "LARGE_BOX_SIZE",
+    "OrientedBox",
+    "RED_BLOCK_SIZE",
+    "Robot",
+    "Scene",
+    "SceneError",
+    "Surface",
+    "Table",
+    "generate_clutter_scene",
+    "generate_conveyor_scene",
+    "load_scene",
+    "save_scene",
+    "scene_from_dict",
+    "scene_to_dict",
+]
