@@ -110,6 +110,9 @@ class IKResult:
     iterations: int
 
 
+STALL_WINDOW = 10  # IK iterations between progress checks
+
+
 class IKInputError(ValueError):
     """Malformed IK request (target shape, seeds, tolerances)."""
 
@@ -178,11 +181,18 @@ def inverse_kinematics(
 
     err, pose = error_of(q)
     iterations = 0
+    stalled = torch.zeros_like(damping, dtype=torch.bool)
+    snapshot = err.norm(dim=-1)
     for iterations in range(1, max_iterations + 1):
         pos_err, rot_err = pose_error(pose, goal)
         # Polish to a tenth of the tolerance so that returned solutions are not on its edge.
         done = (pos_err <= 0.1 * position_tolerance) & ((rot_err <= 0.1 * rotation_tolerance) | (not orientation))
-        if bool(done.any(0).all()):
+        if iterations % STALL_WINDOW == 0:
+            # A start that gained less than 1 % over the window is stuck (e.g. an unreachable target).
+            residual = err.norm(dim=-1)
+            stalled = residual > 0.99 * snapshot
+            snapshot = residual
+        if bool((done.any(0) | (stalled | done).all(0)).all()):
             break
         jac = frame_jacobian(robot, q, frame)[..., :rows, :]
         jjt = jac @ jac.transpose(-1, -2) + damping[..., None, None] * eye

@@ -58,8 +58,9 @@ def test_ik_failures_are_flagged_with_their_residual(robot):
     reachable = kinematics.frame_pose(robot, torch.zeros(7, dtype=torch.float64), "iiwa_link_ee")
     far = reachable.clone()
     far[:3, 3] = torch.tensor([2.5, 0.0, 0.5], dtype=torch.float64)  # 2.5 m away: out of reach (about 0.8 m)
-    result = kinematics.inverse_kinematics(robot, torch.stack([reachable, far]), max_iterations=60)
+    result = kinematics.inverse_kinematics(robot, torch.stack([reachable, far]), max_iterations=200)
     assert result.success.tolist() == [True, False]
+    assert result.iterations < 200  # the stuck starts are detected, not iterated to the cap
     assert result.position_error[1].item() > 1.0
     reached = kinematics.frame_pose(robot, result.q[1], "iiwa_link_ee")
     assert kinematics.pose_error(reached, far)[0].item() == pytest.approx(result.position_error[1].item())

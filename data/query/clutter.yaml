@@ -1,0 +1,42 @@
+# Geometric query for object sorting in clutter (sydebo.query; docs/query.md).
+# Sources: the authors' setup/object_sorting/{geo,traj}_setup.json (notes = ../shared/reference/
+# original-implementation.md §4.1-4.2, §9). Their offsets were componentwise (xyz; rpy) additions for the
+# flange, with the robot-base shift folded in; here they are re-expressed for the TCP (wsg_tcp, centre
+# between the fingertips) relative to the box, as frame compositions. Metres, radians, seconds.
+timing:
+  dt: 0.01                 # DDP/ADMM step in sorting (notes §4.2)
+  knots_per_segment: null  # null: N = duration / dt; an integer fixes N for every motion segment
+gripper:
+  open_width: 0.100        # notes §4.2: open 100 mm
+  closed_width: 0.020      # close command 20 mm (the Python setups)
+  push_width: 0.050        # unused in sorting
+  force: 80.0              # N (notes §4.2)
+ik:
+  frame: wsg_tcp
+  position_tolerance: 0.005  # notes §3.8 / §9: 5 mm, 0.05 rad
+  rotation_tolerance: 0.05
+  n_seeds: 8
+  max_iterations: 100
+  seed: 0
+lift:
+  height: 0.25             # HEAD traj_setup: lift +0.25 z in 0.75 s (notes §4.2)
+  duration: 0.75
+top_grasp:
+  depth: 0.04              # TCP 4 cm below the box top (the authors' flange 0.175 above the box reference)
+  approach: 0.125          # pre-grasp 0.3 - 0.175 above the grasp (notes §4.2)
+  durations: [2.5, 0.75]   # move-* horizons [2.5, 0.75] s
+  close_duration: 1.0      # grasp held for 1 s
+side_grasp:
+  depth: 0.04
+  approach: 0.14           # side approach from 0.10 before to 0.04 past its pose (notes §4.2)
+  durations: [2.5, 0.75]
+  close_duration: 1.0
+table:
+  approach: 0.15           # pre-place 0.40 - 0.25 above the place pose (notes §4.2)
+  clearance: 0.005
+  durations: [2.5, 0.75]
+  release_duration: 1.0
+  slot_pitch: 0.15         # the authors' slot offsets are 0.15 m apart (notes §4.2)
+  slot_edge_margin: 0.06
+  slot_reach_top: [0.45, 0.75]   # slot distance from the base axis, by grasp (IK-feasible bands of the IIWA7)
+  slot_reach_side: [0.68, 0.80]  # a level gripper pointing outward needs the slot farther out

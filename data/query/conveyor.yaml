@@ -1,0 +1,59 @@
+# Geometric query for conveyor-belt sorting (sydebo.query; docs/query.md).
+# Sources: the authors' setup/conveyor_belt/{geo,traj}_setup.json (notes = ../shared/reference/
+# original-implementation.md §4.3-4.5, §9), re-expressed for the TCP (wsg_tcp) as in clutter.yaml.
+# The belt velocity (0.033 m/s) is part of the scene (data/scenes/conveyor.yaml). Metres, radians, seconds.
+timing:
+  dt: 0.005                # DDP/ADMM step on the conveyor (notes §4.3)
+  knots_per_segment: null
+gripper:
+  open_width: 0.100        # notes §4.3: open 100 mm, close 20 mm, 40 N; push width 50 mm (§4.4)
+  closed_width: 0.020
+  push_width: 0.050
+  force: 40.0
+ik:
+  frame: wsg_tcp
+  position_tolerance: 0.005
+  rotation_tolerance: 0.05
+  n_seeds: 8
+  max_iterations: 100
+  seed: 0
+lift:
+  height: 0.25             # move-to-object lift +0.25 z in 1 s (notes §4.3)
+  duration: 1.0
+belt:
+  pick_reach: 0.70         # wait for a belt box until it is this close to the base axis (a top grasp and
+                           # its 0.25 m lift reach about 0.72 m at belt height); the authors never waited
+top_grasp:
+  depth: 0.04
+  approach: 0.075          # pre-grasp 0.225 - 0.15 above the grasp (notes §4.3)
+  durations: [2.0, 1.0]    # move-to-object [2, 1] s
+  close_duration: 0.5      # grasp 0.5 s
+side_grasp:
+  depth: 0.04
+  approach: 0.15           # side waypoints 0.15 apart (notes §4.3)
+  durations: [2.0, 1.0]
+  close_duration: 0.5
+bin:
+  approach: 0.25           # move-to-bin: 0.25 above, then at the bin tilted 0.75 rad (notes §4.3)
+  release_height: 0.15     # the authors' release TCP sat about 0.15 m above the rim
+  tilt: 0.75
+  wall_margin: 0.08
+  surface_clearance: 0.05  # release this far beyond the belt's edge
+  durations: [2.0, 1.0]
+  release_duration: 0.5
+push:
+  approach: 0.225          # pre-push 0.15 - (-0.075) above the stroke start (notes §4.3)
+  standoff: 0.06           # the authors' stroke started about 6 cm behind the large box's face
+  contact_height: 0.5      # push through the box's mid-height
+  durations: [2.0, 1.0]    # move-to-push [2, 1] s, then the wait for the box (notes §4.4)
+  stroke_duration: 1.0     # push: one 1 s stroke
+throw:
+  # Wind-up and stop: the TCP poses of the authors' joint keyframes init_config / goal_config (notes §4.5)
+  # on this robot. Release: chosen on a grid of poses and launch angles for the smallest nominal joint
+  # speed relative to the planning limits (still about 1.7x: a 1.6 m throw is hard for the IIWA7 limits;
+  # the contact-modes optimiser refines the release state).
+  windup: {radius: 0.37, height: 0.34, elevation: -1.54}
+  release: {radius: 0.75, height: 0.60, elevation: -0.4}
+  stop: {radius: 0.82, height: 0.99, elevation: 0.93}
+  launch_angle: 1.0
+  durations: [2.0, 1.0, 1.0]  # throw [2, 1] s (notes §4.3), plus a 1 s follow-through to the stop

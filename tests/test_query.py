@@ -1,0 +1,439 @@
+"""The geometric query (sydebo.query): waypoints against independent geometry, belt timing, slots,
+pruning, batching, and IK feasibility of the paper scenes' whole plans."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from pyperplan.heuristics.relaxation import hFFHeuristic
+from pyperplan.search import greedy_best_first_search
+
+from sydebo.kinematics import frame_pose
+from sydebo.query import (
+    BoxPlacement,
+    GeometricQuery,
+    QueryConfig,
+    QueryConfigError,
+    QueryError,
+    batch_segments,
+    load_query_config,
+    push_wait,
+    request_totals,
+)
+from sydebo.query.config import QUERY_DIR
+from sydebo.scenes import load_scene
+from sydebo.symbolic import plan_by_decomposition, problem_from_scene
+
+POSITION_TOL, ROTATION_TOL = 5e-3, 0.05
+
+
+# ------------------------------------------------------------------------------------------------
+# helpers (independent of the module under test: base pose and TCP from the scene and FK directly)
+# ------------------------------------------------------------------------------------------------
+def world_tcp(robot, scene, q) -> np.ndarray:
+    """TCP pose in the world from the scene's base pose and plain FK."""
+    c, s = math.cos(scene.robot.yaw), math.sin(scene.robot.yaw)
+    base = np.eye(4)
+    base[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    base[:3, 3] = scene.robot.position
+    return base @ frame_pose(robot, q, "wsg_tcp").numpy()
+
+
+def pose_residual(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    position = float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
+    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2
+    return position, float(math.acos(max(-1.0, min(1.0, cos))))
+
+
+def segment(request, name):
+    (found,) = [s for s in request.segments if s.name == name]
+    return found
+
+
+def run_plan(query, actions):
+    """Apply actions one after another; returns the requests (all must be feasible)."""
+    world, robot_state = query.initial_state()
+    requests = []
+    for action in actions:
+        (request,) = query.expand(world, robot_state, [action])
+        assert request.feasible, str(request.failure)
+        requests.append(request)
+        world, robot_state = request.world, request.robot
+    return requests
+
+
+def pyperplan_plan(scene):
+    task = problem_from_scene(scene).load()
+    plan = plan_by_decomposition(task, lambda t: greedy_best_first_search(t, hFFHeuristic(t)))
+    return task, [op.name for op in plan]
+
+
+def with_side_grasps(plan, boxes):
+    """The plan with the top grasps of ``boxes`` replaced by side grasps (the authors' recorded choice)."""
+    result = []
+    for name in plan:
+        verb, *args = name[1:-1].split()
+        if args[1] in boxes and verb in ("move-to-object-top", "grasp-top"):
+            verb = verb.replace("top", "side")
+        result.append(f"({' '.join([verb, *args])})")
+    return result
+
+
+@pytest.fixture(scope="module")
+def clutter():
+    return load_scene("clutter")
+
+
+@pytest.fixture(scope="module")
+def conveyor():
+    return load_scene("conveyor")
+
+
+@pytest.fixture(scope="module")
+def clutter_query(clutter, robot):
+    return GeometricQuery(clutter, robot)
+
+
+@pytest.fixture(scope="module")
+def conveyor_query(conveyor, robot):
+    return GeometricQuery(conveyor, robot)
+
+
+@pytest.fixture(scope="module")
+def clutter_run(clutter, clutter_query):
+    task, plan = pyperplan_plan(clutter)
+    plan = with_side_grasps(plan, {"box_0", "box_5"})
+    state = task.initial_state
+    operators = {op.name: op for op in task.operators}
+    for name in plan:  # still a valid plan of the task
+        assert operators[name].applicable(state), name
+        state = operators[name].apply(state)
+    assert task.goal_reached(state)
+    return plan, run_plan(clutter_query, plan)
+
+
+@pytest.fixture(scope="module")
+def conveyor_run(conveyor, conveyor_query):
+    _, plan = pyperplan_plan(conveyor)
+    return plan, run_plan(conveyor_query, plan)
+
+
+# ------------------------------------------------------------------------------------------------
+# configuration
+# ------------------------------------------------------------------------------------------------
+def test_builtin_configs_load():
+    clutter, conveyor = load_query_config("clutter"), load_query_config("conveyor")
+    assert clutter.timing.dt == 0.01 and conveyor.timing.dt == 0.005
+    assert clutter.push is None and clutter.throw is None and conveyor.table is None
+    assert conveyor.throw.durations == (2.0, 1.0, 1.0)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["lift"].pop("height"), "lift.height: missing"),
+    (lambda d: d["lift"].update(hight=0.2), "unknown key(s) ['hight']"),
+    (lambda d: d["top_grasp"].update(approach=-0.1), "top_grasp.approach must be > 0"),
+    (lambda d: d["top_grasp"].update(durations=[2.5]), "top_grasp.durations must list 2 durations"),
+    (lambda d: d["timing"].update(dt="fast"), "timing.dt: expected a finite number"),
+    (lambda d: d["table"].update(slot_reach_top=[0.8, 0.4]), "table.slot_reach_top must be [low, high]"),
+    (lambda d: d["ik"].update(n_seeds=2.5), "ik.n_seeds: expected an integer"),
+])
+def test_bad_config_is_rejected_with_the_key(edit, message):
+    data = yaml.safe_load((QUERY_DIR / "clutter.yaml").read_text())
+    edit(data)
+    with pytest.raises(QueryConfigError) as error:
+        QueryConfig.from_dict(data)
+    assert message in str(error.value)
+
+
+def test_unknown_config_name_lists_the_known_ones():
+    with pytest.raises(QueryConfigError, match="clutter"):
+        load_query_config("nonesuch")
+
+
+def test_missing_section_prunes_the_action_naming_it(conveyor, robot):
+    data = yaml.safe_load((QUERY_DIR / "conveyor.yaml").read_text())
+    del data["push"]
+    query = GeometricQuery(conveyor, robot, QueryConfig.from_dict(data))
+    (child,) = query.expand(*query.initial_state(), ["(move-to-push iiwa box_4 bin_0 belt)"])
+    assert not child.feasible and "'push' section" in child.failure.reason
+
+
+def test_bad_actions_raise(clutter_query):
+    world, robot_state = clutter_query.initial_state()
+    for action in ["(fly iiwa box_3)", "grasp-top iiwa box_3", "(grasp-top iiwa box_99)"]:
+        with pytest.raises(QueryError):
+            clutter_query.expand(world, robot_state, [action])
+
+
+# ------------------------------------------------------------------------------------------------
+# waypoint geometry
+# ------------------------------------------------------------------------------------------------
+def test_top_grasp_waypoints_sit_above_the_box_centre(clutter, clutter_query, robot):
+    config = clutter_query.config.top_grasp
+    (child,) = clutter_query.expand(*clutter_query.initial_state(), ["(move-to-object-top iiwa box_3 table_0)"])
+    assert child.feasible
+    box = clutter.box("box_3")
+    grasp_point = np.array(box.position) + [0, 0, box.size[2] / 2 - config.depth]
+    grasp, pre = segment(child, "grasp"), segment(child, "pre-grasp")
+    np.testing.assert_allclose(grasp.target[:3, 3], grasp_point, atol=1e-12)
+    np.testing.assert_allclose(pre.target[:3, 3], grasp_point + [0, 0, config.approach], atol=1e-12)
+    np.testing.assert_allclose(grasp.target[:3, 0], [0, 0, -1], atol=1e-12)  # pointing down
+    assert abs(grasp.target[:3, 1] @ [0, 1, 0]) == pytest.approx(1.0)  # fingers close across the box's y
+    for seg in (pre, grasp):  # FK of the IK solution reaches the waypoint
+        position, rotation = pose_residual(world_tcp(robot, clutter, seg.goal_q), seg.target)
+        assert position <= POSITION_TOL and rotation <= ROTATION_TOL
+    assert pre.mode == grasp.mode == "free" and grasp.gripper_width == clutter_query.config.gripper.open_width
+
+
+def test_side_grasp_approaches_along_the_robot_forward_axis(clutter, clutter_query, robot):
+    config = clutter_query.config.side_grasp
+    (child,) = clutter_query.expand(*clutter_query.initial_state(), ["(move-to-object-side iiwa box_1 table_0)"])
+    assert child.feasible
+    box = clutter.box("box_1")
+    grasp, pre = segment(child, "grasp"), segment(child, "pre-grasp")
+    np.testing.assert_allclose(grasp.target[:3, 3], np.array(box.position) + [0, 0, box.size[2] / 2 - config.depth], atol=1e-12)
+    np.testing.assert_allclose(grasp.target[:3, 0], [1, 0, 0], atol=1e-12)  # level, along the base's x
+    np.testing.assert_allclose(grasp.target[:3, 2], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(pre.target[:3, 3], grasp.target[:3, 3] - [config.approach, 0, 0], atol=1e-12)
+    for seg in (pre, grasp):
+        position, rotation = pose_residual(world_tcp(robot, clutter, seg.goal_q), seg.target)
+        assert position <= POSITION_TOL and rotation <= ROTATION_TOL
+
+
+def test_far_box_is_pruned_with_action_waypoint_pose_and_residual(clutter_query):
+    world, robot_state = clutter_query.initial_state()
+    far = np.eye(4)
+    far[:3, 3] = (2.0, 0.0, 0.821)  # 2 m in front of the base
+    world = world.with_box("box_3", BoxPlacement(far, "table_0"))
+    (child,) = clutter_query.expand(world, robot_state, ["(move-to-object-top iiwa box_3 table_0)"])
+    failure = child.failure
+    assert not child.feasible and child.segments == () and child.world is None
+    assert failure.action == "(move-to-object-top iiwa box_3 table_0)" and failure.waypoint == "pre-grasp"
+    assert failure.pose[0, 3] == pytest.approx(2.0) and failure.position_error > 0.5
+    assert "pre-grasp" in str(failure) and "2.000" in str(failure) and "residual" in str(failure)
+
+
+def test_far_boxes_are_out_of_top_grasp_reach_but_side_grasps_work(clutter_query):
+    """box_0 and box_5 stand 0.84-0.87 m from the base: beyond a vertical gripper's reach, which is why
+    the authors grasped them from the side."""
+    world, robot_state = clutter_query.initial_state()
+    actions = [f"(move-to-object-{mode} iiwa {box} table_0)" for box in ("box_0", "box_5") for mode in ("top", "side")]
+    top_0, side_0, top_5, side_5 = clutter_query.expand(world, robot_state, actions)
+    assert not top_0.feasible and not top_5.feasible and side_0.feasible and side_5.feasible
+    assert top_0.failure.position_error > POSITION_TOL
+
+
+# ------------------------------------------------------------------------------------------------
+# belt timing and pushing
+# ------------------------------------------------------------------------------------------------
+def test_belt_box_is_grasped_where_it_is_when_the_motion_ends(conveyor, conveyor_query):
+    world, robot_state = conveyor_query.initial_state()
+    later = dataclasses.replace(robot_state, time=4.0)
+    for state in (robot_state, later):
+        (child,) = conveyor_query.expand(world, state, ["(move-to-object-top iiwa box_0 belt)"])
+        box = conveyor.box("box_0")
+        t_end = child.end_time
+        assert t_end == pytest.approx(state.time + sum(conveyor_query.config.top_grasp.durations))
+        expected = np.array(box.position) + np.array(conveyor.belt.velocity) * t_end
+        np.testing.assert_allclose(segment(child, "grasp").target[:2, 3], expected[:2], atol=1e-12)
+
+
+def test_push_wait_reproduces_the_recorded_example():
+    # notes §7.2: box_4 2.05 m upstream of the push lane, belt 0.033 m/s, gripper in place at 36.5 s.
+    wait = push_wait((0.655, -1.6, 0.846), 0.0, (0.8, 0.45, 0.0), (0.0, 0.033, 0.0), 36.5)
+    assert wait == pytest.approx(2.05 / 0.033 - 36.5) and round(wait, 2) == 25.62
+
+
+def test_move_to_push_waits_for_the_box_then_push_meets_it(conveyor, conveyor_query, robot):
+    world, robot_state = conveyor_query.initial_state()
+    (pre,) = conveyor_query.expand(world, robot_state, ["(move-to-push iiwa box_4 bin_0 belt)"])
+    assert pre.feasible
+    start = segment(pre, "push-start")
+    arrival = start.t_start + start.duration
+    lane_y = start.target[1, 3]
+    expected_wait = (lane_y - conveyor.box("box_4").position[1]) / conveyor.belt.velocity[1] - arrival
+    assert pre.wait == pytest.approx(expected_wait)
+    assert pre.end_time - arrival == pytest.approx(expected_wait, abs=conveyor_query.config.timing.dt)
+    assert segment(pre, "wait").stationary
+    (push,) = conveyor_query.expand(pre.world, pre.robot, ["(push iiwa box_4 bin_0)"])
+    assert push.feasible and push.segments[0].mode == "push"
+    landed = push.world.boxes["box_4"]
+    bin_0 = [b for b in conveyor.bins if b.name == "bin_0"][0]
+    assert landed.where == "bin_0" and not landed.moving
+    assert abs(landed.pose[0, 3] - bin_0.centre[0]) < bin_0.size[1] / 2 and abs(landed.pose[1, 3] - bin_0.centre[1]) < bin_0.size[0] / 2
+    end = push.segments[0]
+    position, rotation = pose_residual(world_tcp(robot, conveyor, end.goal_q), end.target)
+    assert position <= POSITION_TOL and rotation <= ROTATION_TOL
+
+
+def test_a_push_after_the_box_has_passed_is_pruned(conveyor_query):
+    world, robot_state = conveyor_query.initial_state()
+    late = dataclasses.replace(robot_state, time=100.0)
+    (child,) = conveyor_query.expand(world, late, ["(move-to-push iiwa box_4 bin_0 belt)"])
+    assert not child.feasible and "crosses the push lane" in child.failure.reason and child.wait < 0
+
+
+def test_push_without_waiting_is_pruned(conveyor_query):
+    world, robot_state = conveyor_query.initial_state()
+    (child,) = conveyor_query.expand(world, robot_state, ["(push iiwa box_4 bin_0)"])
+    assert not child.feasible and "not in front of the gripper" in child.failure.reason
+
+
+# ------------------------------------------------------------------------------------------------
+# world state: slots, copy-on-write
+# ------------------------------------------------------------------------------------------------
+def grasped(query, box, mode="top"):
+    world, robot_state = query.initial_state()
+    for action in (f"(move-to-object-{mode} iiwa {box} table_0)", f"(grasp-{mode} iiwa {box})"):
+        (request,) = query.expand(world, robot_state, [action])
+        assert request.feasible, request.failure
+        world, robot_state = request.world, request.robot
+    return world, robot_state
+
+
+def test_table_slots_are_independent_across_branches(clutter_query):
+    world, robot_state = grasped(clutter_query, "box_3")
+    first, second = clutter_query.expand(world, robot_state, ["(move-to-free-table iiwa box_3 table_2)"] * 2)
+    assert first.world.occupied_slots["table_2"] == second.world.occupied_slots["table_2"] == {0}
+    assert "table_2" not in world.occupied_slots  # the parent is untouched
+    assert world.held.destination is None and first.world.held.destination == ("table_2", 0)
+    with pytest.raises(ValueError):
+        world.boxes["box_3"].pose[0, 3] = 0.0  # placements are read-only
+
+
+def test_table_slots_are_never_reused_along_a_branch(clutter_run, clutter_query, clutter):
+    plan, requests = clutter_run
+    final = requests[-1].world
+    table_2 = [t for t in clutter.tables if t.name == "table_2"][0]
+    slots = clutter_query.slots("table_2")
+    placed = {name: p for name, p in final.boxes.items() if p.where == "table_2"}
+    assert set(placed) == {"box_1", "box_2", "box_3", "box_4"}
+    assert len({p.slot for p in placed.values()}) == 4 == len(final.occupied_slots["table_2"])
+    for placement in placed.values():  # resting on the table, at its slot (to the IK tolerance)
+        assert placement.pose[2, 3] == pytest.approx(table_2.top_z + clutter.box("box_1").size[2] / 2)
+        assert np.linalg.norm(placement.pose[:2, 3] - slots[placement.slot]) < 2 * POSITION_TOL
+        assert table_2.contains_xy(placement.pose[:2, 3])
+    assert {final.boxes[b].where for b in ("box_0", "box_5")} == {"table_1"}
+
+
+# ------------------------------------------------------------------------------------------------
+# throw
+# ------------------------------------------------------------------------------------------------
+def test_throw_release_lands_the_box_in_the_far_bin(conveyor, conveyor_query, robot):
+    world, robot_state = conveyor_query.initial_state()
+    for action in ("(move-to-object-top iiwa box_0 belt)", "(grasp-top iiwa box_0)"):
+        (request,) = conveyor_query.expand(world, robot_state, [action])
+        world, robot_state = request.world, request.robot
+    (throw,) = conveyor_query.expand(world, robot_state, ["(throw iiwa box_0 bin_3)"])
+    assert throw.feasible and [s.mode for s in throw.segments] == ["hold", "hold", "throw", "free"]
+    release = throw.throw
+    # Independent ballistic integration (semi-implicit Euler, 0.1 ms) until the box falls to rim height.
+    position, velocity, t, dt = release.position.copy(), release.velocity.copy(), 0.0, 1e-4
+    bin_3 = [b for b in conveyor.bins if b.name == "bin_3"][0]
+    while position[2] > bin_3.rim_z or velocity[2] > 0:
+        velocity[2] -= 9.81 * dt
+        position += velocity * dt
+        t += dt
+    assert np.linalg.norm(position - release.target) < 0.01 and t == pytest.approx(release.flight_time, abs=1e-3)
+    assert abs(position[0] - bin_3.centre[0]) < bin_3.size[1] / 2 and abs(position[1] - bin_3.centre[1]) < bin_3.size[0] / 2
+    # The release joint velocity moves the box centre (carried rigidly by the TCP) at the launch velocity.
+    grasp = world.held.grasp
+    eps = 1e-6
+    ahead = (world_tcp(robot, conveyor, release.q + eps * release.qd) @ grasp)[:3, 3]
+    behind = (world_tcp(robot, conveyor, release.q - eps * release.qd) @ grasp)[:3, 3]
+    np.testing.assert_allclose((ahead - behind) / (2 * eps), release.velocity, atol=1e-4)
+    swing, follow = segment(throw, "swing"), segment(throw, "follow-through")
+    assert torch.equal(swing.goal_qd, release.qd) and torch.equal(follow.start_qd, release.qd)
+    assert swing.gripper_width < follow.gripper_width  # the gripper opens at the release
+    assert throw.world.boxes["box_0"].where == "bin_3" and throw.world.held is None and not throw.robot.at_contact
+
+
+# ------------------------------------------------------------------------------------------------
+# batching for the trajectory optimiser
+# ------------------------------------------------------------------------------------------------
+def test_children_batch_by_mode_and_knots(clutter_query):
+    world, robot_state = clutter_query.initial_state()
+    actions = [f"(move-to-object-{m} iiwa {b} table_0)" for b in ("box_3", "box_4", "box_0") for m in ("top", "side")]
+    children = clutter_query.expand(world, robot_state, actions)
+    assert children[0].feasible and not children[4].feasible and children[5].feasible  # box_0: side only
+    batches = batch_segments(children)
+    rows = [(r, s) for batch in batches for r, s in batch.members]
+    expected = [(r, s) for r, c in enumerate(children) if c.feasible for s, seg in enumerate(c.segments) if not seg.stationary]
+    assert sorted(rows) == sorted(expected)
+    for batch in batches:
+        for b, (r, s) in enumerate(batch.members):
+            seg = children[r].segments[s]
+            assert seg.mode == batch.mode and seg.N == batch.N and batch.dt[b] == seg.dt
+            assert torch.equal(batch.x0[b], torch.cat((seg.start_q, seg.start_qd)))
+            assert torch.equal(batch.x_goal[b], torch.cat((seg.goal_q, torch.zeros(7, dtype=torch.float64))))
+    # Continuity: each segment starts where the previous one ends; the first at the parent's q.
+    for child in children:
+        q = robot_state.q
+        for seg in child.segments:
+            assert torch.equal(seg.start_q, q)
+            q = seg.goal_q
+    totals = request_totals(batches, [torch.ones(batch.B, dtype=torch.float64) for batch in batches], len(children))
+    assert totals.tolist() == [float(len(c.motion_segments)) for c in children]
+
+
+def test_fixed_knots_make_one_batch_per_mode(clutter, robot):
+    data = yaml.safe_load((QUERY_DIR / "clutter.yaml").read_text())
+    data["timing"]["knots_per_segment"] = 40
+    query = GeometricQuery(clutter, robot, QueryConfig.from_dict(data))
+    children = query.expand(*query.initial_state(), ["(move-to-object-top iiwa box_3 table_0)", "(move-to-object-side iiwa box_4 table_0)"])
+    (batch,) = batch_segments(children)
+    assert batch.N == 40 and batch.B == 4
+    np.testing.assert_allclose(batch.dt.numpy() * 40, [2.5, 0.75, 2.5, 0.75])
+
+
+# ------------------------------------------------------------------------------------------------
+# the paper scenes' whole plans
+# ------------------------------------------------------------------------------------------------
+def assert_waypoints_reached(robot, scene, requests):
+    residuals = []
+    for request in requests:
+        for seg in request.motion_segments:
+            residuals.append(pose_residual(world_tcp(robot, scene, seg.goal_q), seg.target))
+    residuals = np.array(residuals)
+    assert residuals[:, 0].max() <= POSITION_TOL and residuals[:, 1].max() <= ROTATION_TOL
+    limit = robot.planning_limits.q_max
+    for request in requests:
+        for seg in request.segments:
+            assert bool((seg.goal_q.abs() <= limit + 1e-12).all())
+    return residuals
+
+
+def test_clutter_plan_is_kinematically_feasible(clutter_run, clutter, robot):
+    plan, requests = clutter_run
+    assert len(plan) == 24
+    residuals = assert_waypoints_reached(robot, clutter, requests)
+    assert len(residuals) == 35  # 12 motions of 2 waypoints (6 approaches, 6 placements), 11 with a lift
+    for previous, request in zip(requests, requests[1:]):
+        assert request.start_time == pytest.approx(previous.end_time)
+        assert torch.equal(request.segments[0].start_q, previous.segments[-1].goal_q)
+
+
+def test_conveyor_plan_is_kinematically_feasible(conveyor_run, conveyor, robot):
+    plan, requests = conveyor_run
+    assert len(plan) == 32
+    assert_waypoints_reached(robot, conveyor, requests)
+    verbs = [request.action.verb for request in requests]
+    assert verbs.count("throw") == 2 and verbs.count("push") == 1
+    final = requests[-1].world
+    targets = {"box_0": "bin_3", "box_1": "bin_1", "box_2": "bin_1", "box_3": "bin_0", "box_4": "bin_0",
+               "box_5": "bin_2", "box_6": "bin_2", "box_7": "bin_3", "box_8": "bin_1"}
+    assert {name: final.boxes[name].where for name in targets} == targets
+    for request in requests:  # every belt box is grasped where the belt has carried it by then
+        if request.action.kind == "approach":
+            box = conveyor.box(request.action.box)
+            expected = np.array(box.position) + np.array(conveyor.belt.velocity) * request.end_time
+            np.testing.assert_allclose(segment(request, "grasp").target[:2, 3], expected[:2], atol=1e-12)
+    for name, bin_name in targets.items():  # and every box lies inside its bin
+        bin_ = [b for b in conveyor.bins if b.name == bin_name][0]
+        local = np.abs(np.array(final.boxes[name].pose[:2, 3]) - bin_.centre)
+        assert local[0] < bin_.size[1] / 2 and local[1] < bin_.size[0] / 2
