@@ -33,7 +33,7 @@ from __future__ import annotations
 import torch
 
 from .robot import RobotModel
-from .spatial import constants, cross_force, joint_transform, rotate_parameters_z
+from .spatial import constants, cross_force, joint_force_transform, joint_transform, rotate_parameters_z
 
 
 class DynamicsInputError(ValueError):
@@ -98,7 +98,7 @@ def _backward_pass(k, cos, sin, forces) -> tuple[torch.Tensor, list[torch.Tensor
     for i in reversed(range(len(k.parents))):
         parent = k.parents[i]
         if parent >= 0:
-            forces[parent] = forces[parent] + joint_transform(k.force[i], forces[i], cos[i], sin[i])
+            forces[parent] = forces[parent] + joint_force_transform(k, i, forces[i], cos[i], sin[i])
     return torch.stack([f[2] for f in forces]), forces
 
 
@@ -149,7 +149,7 @@ def _mass_matrix(k, cos, sin) -> list[list[torch.Tensor | None]]:
             entries[j][col] = entries[col][j] = forces[2, col_index]
         parent = k.parents[i]
         if parent >= 0:
-            moved = joint_transform(k.force[i], forces, cos[i], sin[i])
+            moved = joint_force_transform(k, i, forces, cos[i], sin[i])
             if carried[parent] is None:
                 carried[parent] = (cols, moved)
             else:
@@ -270,9 +270,9 @@ def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
         parent = k.parents[i]
         if parent >= 0:
             c, s = cos[i], sin[i]
-            moved = joint_transform(k.force[i], total, c, s)
+            moved = joint_force_transform(k, i, total, c, s)
             # d(X^T f_i)/dq_i = X^T (S x* f_i)
-            turn = joint_transform(k.force[i], k.z_cross @ subtree_forces[i], c, s)
+            turn = joint_force_transform(k, i, k.z_cross @ subtree_forces[i], c, s)
             moved = moved.index_add(1, directions[i][-2:-1], turn[:, None])
             incoming[parent] = moved if incoming[parent] is None else incoming[parent] + moved
     d_tau = torch.stack(d_tau[::-1])  # [n, 2n, M]

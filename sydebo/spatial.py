@@ -7,8 +7,9 @@ transform is one matrix product over the batch.
 
 Each body frame is rotated internally so that its joint turns about the frame's z axis. A joint's
 motion transform parent -> child is then ``X(q) = Rz(q)^T X_T`` (``Rz`` applied to both 3-blocks),
-which is linear in (cos q, sin q): ``X(q) m = P_c cos q + P_s sin q + P_1`` with three constant
-6x6 blocks stacked as ``[18, 6]`` -- one matrix product and two fused multiply-adds.
+which is linear in (cos q, sin q): ``X(q) m = cos q * P m + sin q * P_s m`` on the x/y rows and
+``P m`` on the z rows, with two constant 6x6 blocks stacked as ``[12, 6]`` -- one matrix product
+and three elementwise operations.
 """
 
 from __future__ import annotations
@@ -26,11 +27,30 @@ _S = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], dtype=to
 _ONE = torch.diag(torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
 
 
+def _rotate_rows(parts: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """cos * P + sin * P_s on the x/y rows of each 3-block, P on the z rows; parts = [2, 6, ...]."""
+    rotated = torch.addcmul(parts[0] * cos, sin, parts[1])
+    return torch.where(_XY_ROWS.to(rotated.device).view(6, *([1] * (parts.ndim - 2))), rotated, parts[0])
+
+
 def joint_transform(stacked: torch.Tensor, vectors: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
-    """Apply a q-dependent 6x6 transform given as stacked [18, 6] blocks to [6, ...] vectors."""
+    """Motion transform parent -> child, X(q) = Rz(q)^T X_T, applied to [6, ...] vectors.
+
+    ``stacked`` = [X_T; S^T X_T] ([12, 6]) with S the z-rotation's sine pattern, so that
+    X(q) m = cos q * X_T m + sin q * S^T X_T m on the x/y rows and X_T m on the z rows.
+    """
     shape = vectors.shape
-    parts = (stacked @ vectors.reshape(6, -1)).reshape(3, *shape)
-    return torch.addcmul(torch.addcmul(parts[2], cos, parts[0]), sin, parts[1])
+    return _rotate_rows((stacked @ vectors.reshape(6, -1)).reshape(2, *shape), cos, sin)
+
+
+def joint_force_transform(k: "Constants", i: int, forces: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Force transform child -> parent, X(q)^T = X_T^T Rz(q), applied to [6, ...] vectors."""
+    shape = forces.shape
+    rotated = _rotate_rows((k.force_rotation @ forces.reshape(6, -1)).reshape(2, *shape), cos, sin)
+    return (k.force_placement[i] @ rotated.reshape(6, -1)).reshape(shape)
+
+
+_XY_ROWS = torch.tensor([True, True, False, True, True, False])
 
 
 def cross_force(k: "Constants", v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
@@ -118,14 +138,16 @@ def rotate_parameters_z(params: torch.Tensor, cos: torch.Tensor, sin: torch.Tens
 class Constants:
     """Per-body constants in the aligned body frames (joint axis = z), n bodies.
 
-    ``motion[i]``/``force[i]``: stacked [18, 6] blocks of the parent -> body-i motion transform and
-    the body-i -> parent force transform (see ``joint_transform``).
+    ``motion[i]``: the stacked [12, 6] blocks of the parent -> body-i motion transform (see
+    ``joint_transform``); ``force_placement[i]`` = X_T^T and ``force_rotation`` = [I; S] give the
+    body-i -> parent force transform (see ``joint_force_transform``).
     """
 
     parents: tuple[int, ...]
     ancestors: tuple[tuple[int, ...], ...]  # ancestors of each body including itself, root first
-    motion: torch.Tensor  # [n, 18, 6]
-    force: torch.Tensor  # [n, 18, 6]
+    motion: torch.Tensor  # [n, 12, 6]
+    force_placement: torch.Tensor  # [n, 6, 6]
+    force_rotation: torch.Tensor  # [12, 6]
     inertia: torch.Tensor  # [n, 6, 6] spatial inertia in the aligned body frame
     inertia_params: torch.Tensor  # [n, 10, 1]
     inertia_to_parent: torch.Tensor  # [n, 10, 10] joint-frame parameters -> parent-frame parameters
@@ -152,15 +174,17 @@ def constants(robot: RobotModel) -> Constants:
         return cached[1]
     f64 = torch.float64
     align = torch.stack([_rotation_to_z(a) for a in robot.axis.to("cpu", f64)])
-    blocks = [torch.block_diag(b, b) for b in (_C, _S, _ONE)]
+    rot_identity = torch.eye(6, dtype=f64)  # cos/sin multiply only the x/y rows; z rows pass as they are
+    rot_sine = torch.block_diag(_S, _S)
     motions, forces, inertias, params, moves, rotations, translations, ancestors = [], [], [], [], [], [], [], []
     for i, parent in enumerate(robot.parents):
         a_parent = align[parent] if parent >= 0 else torch.eye(3, dtype=f64)
         rotation = a_parent.T @ robot.joint_rotation[i].to("cpu", f64) @ align[i]
         translation = a_parent.T @ robot.joint_translation[i].to("cpu", f64)
         xt = motion_transform(rotation, translation)
-        motions.append(torch.cat([b.T @ xt for b in blocks]))  # Rz^T X_T
-        forces.append(torch.cat([xt.T @ b for b in blocks]))  # X_T^T Rz
+        # Rz^T = cos (I - Z) + sin S^T + Z on each 3-block (Z: the z row); rows pick P or P_s.
+        motions.append(torch.cat([rot_identity @ xt, rot_sine.T @ xt]))  # Rz^T X_T
+        forces.append(xt.T)
         big_a = torch.block_diag(align[i], align[i])
         inertia = big_a.T @ robot.spatial_inertia[i].to("cpu", f64) @ big_a
         inertias.append(inertia)
@@ -182,7 +206,8 @@ def constants(robot: RobotModel) -> Constants:
         parents=robot.parents,
         ancestors=tuple(ancestors),
         motion=torch.stack(motions).to(**to),
-        force=torch.stack(forces).to(**to),
+        force_placement=torch.stack(forces).to(**to),
+        force_rotation=torch.cat([rot_identity, rot_sine]).to(**to),
         inertia=torch.stack(inertias).to(**to),
         inertia_params=torch.stack(params)[..., None].to(**to),
         inertia_to_parent=torch.stack(moves).to(**to),
