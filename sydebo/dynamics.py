@@ -352,6 +352,9 @@ def _with_control_rows(bottom: torch.Tensor, stage: torch.Tensor) -> torch.Tenso
     return stage + torch.cat((torch.zeros_like(stage[:, :, : 2 * n]), control), -1)
 
 
+STACKED_STAGES_MAX_BATCH = 8192  # states; above it one call per stage is faster (memory traffic)
+
+
 def rk4_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
     """One explicit RK4 step with zero-order-hold u: [..., 2n], [..., n], dt -> [..., 2n]."""
     batch, x, u, dt = _state_and_control(robot, x, u, dt)
@@ -380,22 +383,27 @@ def rk4_jacobians(robot: RobotModel, x, u, dt, stages: str = "exact") -> tuple[t
     nx, nu = robot.nx, robot.nu
     h = dt[:, None, None]
     identity = torch.eye(nx, nx + nu, dtype=x.dtype, device=x.device).expand(x.shape[1], nx, nx + nu)
-    k1, bottom1 = _stage_jacobian(k, x, u)
     if stages == "first":
+        _, bottom1 = _stage_jacobian(k, x, u)
         # Horner: I + hA(I + hA/2 (I + hA/3 (I + hA/4))) on [I | 0], plus the control columns.
         jac = identity
         for order in (4, 3, 2):
             jac = identity + (h / order) * _with_control_rows(bottom1, _apply_a_c(bottom1, jac))
         jac = identity + h * _with_control_rows(bottom1, _apply_a_c(bottom1, jac))
     else:
-        dk1 = _with_control_rows(bottom1, _apply_a_c(bottom1, identity))
+        # The stage states need only forward dynamics; their derivatives are then evaluated in one
+        # call over 4M states while M is small enough for per-call overhead to dominate.
+        k1 = _state_derivative(k, x, u)
         k2 = _state_derivative(k, x + 0.5 * dt * k1, u)
-        _, bottom2 = _stage_jacobian(k, x + 0.5 * dt * k1, u)
-        dk2 = _with_control_rows(bottom2, _apply_a_c(bottom2, identity + 0.5 * h * dk1))
         k3 = _state_derivative(k, x + 0.5 * dt * k2, u)
-        _, bottom3 = _stage_jacobian(k, x + 0.5 * dt * k2, u)
+        states = (x, x + 0.5 * dt * k1, x + 0.5 * dt * k2, x + dt * k3)
+        if x.shape[1] <= STACKED_STAGES_MAX_BATCH:
+            bottom1, bottom2, bottom3, bottom4 = _stage_jacobian(k, torch.cat(states, 1), u.repeat(1, 4))[1].chunk(4)
+        else:
+            bottom1, bottom2, bottom3, bottom4 = (_stage_jacobian(k, state, u)[1] for state in states)
+        dk1 = _with_control_rows(bottom1, _apply_a_c(bottom1, identity))
+        dk2 = _with_control_rows(bottom2, _apply_a_c(bottom2, identity + 0.5 * h * dk1))
         dk3 = _with_control_rows(bottom3, _apply_a_c(bottom3, identity + 0.5 * h * dk2))
-        _, bottom4 = _stage_jacobian(k, x + dt * k3, u)
         dk4 = _with_control_rows(bottom4, _apply_a_c(bottom4, identity + h * dk3))
         jac = identity + h / 6 * (dk1 + 2 * dk2 + 2 * dk3 + dk4)
     return jac[..., :nx].reshape(*batch, nx, nx), jac[..., nx:].reshape(*batch, nx, nu)

@@ -1,0 +1,159 @@
+"""Batched DDP (sydebo.to) against Crocoddyl's RK4 FDDP on the IIWA7 joint-space reach, one run, one machine.
+
+    python benchmarks/bench_to.py [--device cpu] [--threads 1] [--reg-init 1.0] [--scaling-max-knots 26000]
+
+The reach: N = 100 knots, dt = 0.01 s, RK4, the paper's weights, zero start and goal velocities.
+Both solvers start from Crocoddyl's default guess (x0 at every knot, quasi-static torques) and stop
+on the same tolerance: sydebo's tol_fun (1e-5 on J's expected decrease) is Crocoddyl's th_stop on
+its dt-scaled cost, i.e. th_stop = tol_fun * dt. Crocoddyl runs with its own regulariser schedule;
+sydebo with the paper's (reg0 = 1, ``--reg-init`` to change it).
+
+(a) B = 1: wall time per solve, sydebo / Crocoddyl (target <= 3).
+(b) B = 64 different goals: problems per second, sydebo batched / Crocoddyl one after another
+    (target >= 1, aim 3).
+(c) scaling: sydebo wall time for N in {100, 200, 400} x B in {1, 8, 64, 256}, up to
+    ``--scaling-max-knots`` knots in one batch (B * N), with Crocoddyl's sequential time alongside.
+Every ratio is measured in this run: each time is the fastest of repeats that alternate between the
+two solvers (the machine may be shared), Crocoddyl's problems are built outside the timing. Costs
+are compared under the same J (sydebo's knot-sampled one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sydebo.robot import load_robot  # noqa: E402
+from sydebo.to import DDPOptions, OCProblem, solve_ddp  # noqa: E402
+from tests.to.oracles import crocoddyl_fddp, crocoddyl_reach  # noqa: E402
+
+START = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 0.8, 0.0])
+DT = 0.01
+
+
+def goals(count: int, seed: int = 0) -> np.ndarray:
+    """Joint-space goals: the start plus a uniform offset of up to 0.5 rad per joint, zero velocity."""
+    offsets = np.random.default_rng(seed).uniform(-0.5, 0.5, size=(count, 7))
+    return np.concatenate([START + offsets, np.zeros((count, 7))], 1)
+
+
+def interleaved(fns, repeats: int) -> list[tuple[float, object]]:
+    """(fastest wall time, last output) of each function, calls alternating between them.
+
+    On a machine shared with other jobs the minimum estimates the unloaded time, and alternating
+    exposes every solver to the same load.
+    """
+    outs = [fn() for fn in fns]  # warm-up
+    best = [float("inf")] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[i] = fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return list(zip(best, outs))
+
+
+def ours(robot, x_goals, N, options, device):
+    x0 = torch.tensor(np.r_[START, np.zeros(7)], dtype=torch.float64, device=device)
+    problem = OCProblem(robot, x0, torch.tensor(x_goals, dtype=torch.float64, device=device), N, DT)
+    return problem, (lambda: solve_ddp(problem, options))
+
+
+def crocoddyl_problems(robot, problem, x_goals, N):
+    """One Crocoddyl shooting problem per goal, with ``problem``'s weights (built outside the timing)."""
+    Q, R, Qf = (W[0].diagonal().cpu().numpy() for W in (problem.cost.Q, problem.cost.R, problem.cost.Qf))
+    x0 = np.r_[START, np.zeros(7)]
+    return [crocoddyl_reach(robot.urdf_path, x0, g, N, DT, Q, R, Qf) for g in x_goals]
+
+
+def crocoddyl_sequential(shootings, tol_fun):
+    """Solve the shooting problems with FDDP one after another: [(xs, us, iterations, solved)]."""
+    return [crocoddyl_fddp(s, th_stop=tol_fun * DT) for s in shootings]
+
+
+def crocoddyl_cost(problem, solutions) -> torch.Tensor:
+    """J (sydebo's knot-sampled cost) of Crocoddyl's solutions, one per problem of ``problem``."""
+    xs = torch.tensor(np.stack([s[0] for s in solutions]), dtype=problem.dtype, device=problem.device)
+    us = torch.tensor(np.stack([s[1] for s in solutions]), dtype=problem.dtype, device=problem.device)
+    return problem.cost_of(xs, us).cpu()
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (Crocoddyl is single-threaded)")
+    parser.add_argument("--reg-init", type=float, default=1.0, help="sydebo's initial regulariser (paper: 1)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--scaling-max-knots", type=int, default=26000)
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])
+    parser.add_argument("--horizons", type=int, nargs="+", default=[100, 200, 400])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    robot = load_robot("iiwa7")
+    if args.device != "cpu":
+        robot = robot.to(device=args.device)
+    options = DDPOptions(reg_init=args.reg_init)
+    device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else f"CPU, {args.threads} torch thread(s)"
+    print(f"# bench_to: {device_name}; torch {torch.__version__}; reg_init {args.reg_init}")
+
+    # (a) B = 1.
+    goal = goals(1)
+    problem, solve = ours(robot, goal, 100, options, args.device)
+    shootings = crocoddyl_problems(robot, problem, goal, 100)
+    (t_ours, result), (t_croc, solutions) = interleaved(
+        [solve, lambda: crocoddyl_sequential(shootings, options.tol_fun)], args.repeats)
+    J_croc, it_croc = crocoddyl_cost(problem, solutions), [s[2] for s in solutions]
+    print("\n## (a) B = 1, N = 100")
+    print("| solver | wall time (ms) | iterations | J | status |")
+    print("|---|---|---|---|---|")
+    print(f"| sydebo DDP | {1e3 * t_ours:.1f} | {result.iterations.item()} | {result.cost.item():.2f} | {result.status[0]} |")
+    print(f"| Crocoddyl FDDP | {1e3 * t_croc:.1f} | {it_croc[0]} | {J_croc.item():.2f} | |")
+    print(f"ratio sydebo / Crocoddyl wall time: {t_ours / t_croc:.2f} (target <= 3)")
+    phases = ", ".join(f"{k} {1e3 * v / max(result.iterations.item(), 1):.1f}" for k, v in result.timings.items())
+    print(f"sydebo per-iteration phases (ms): {phases}")
+
+    # (b) B = 64 different goals.
+    goal = goals(64, seed=1)
+    problem, solve = ours(robot, goal, 100, options, args.device)
+    shootings = crocoddyl_problems(robot, problem, goal, 100)
+    (t_ours, result), (t_croc, solutions) = interleaved(
+        [solve, lambda: crocoddyl_sequential(shootings, options.tol_fun)], max(1, args.repeats - 1))
+    J_croc, it_croc = crocoddyl_cost(problem, solutions), [s[2] for s in solutions]
+    gap = (result.cost.cpu() - J_croc) / J_croc
+    print("\n## (b) B = 64 different goals, N = 100")
+    print("| solver | total (s) | problems/s | iterations (median, max) |")
+    print("|---|---|---|---|")
+    print(f"| sydebo DDP, batched | {t_ours:.2f} | {64 / t_ours:.1f} | {int(result.iterations.median())}, {int(result.iterations.max())} |")
+    print(f"| Crocoddyl FDDP, sequential | {t_croc:.2f} | {64 / t_croc:.1f} | {int(np.median(it_croc))}, {max(it_croc)} |")
+    print(f"throughput ratio sydebo / Crocoddyl: {t_croc / t_ours:.2f} (target >= 1, aim 3)")
+    print(f"converged: {sum(s == 'converged' for s in result.status)}/64; "
+          f"(J_sydebo - J_Crocoddyl) / J_Crocoddyl: median {gap.median():.2e}, max {gap.max():.2e}")
+
+    # (c) scaling.
+    print(f"\n## (c) scaling (sydebo batched vs Crocoddyl sequential; batches over {args.scaling_max_knots} knots skipped)")
+    print("| N | B | sydebo (s) | per problem (ms) | iterations max | Crocoddyl sequential (s) | throughput ratio |")
+    print("|---|---|---|---|---|---|---|")
+    for N in args.horizons:
+        for B in args.batches:
+            if B * N > args.scaling_max_knots:
+                print(f"| {N} | {B} | skipped | | | | |")
+                continue
+            goal = goals(B, seed=2)
+            problem, solve = ours(robot, goal, N, options, args.device)
+            shootings = crocoddyl_problems(robot, problem, goal[: min(B, 16)], N)  # linear in B: time 16, scale
+            (t_ours, result), (t_croc, _) = interleaved(
+                [solve, lambda: crocoddyl_sequential(shootings, options.tol_fun)], 1 if B * N > 2000 else args.repeats)
+            t_croc *= B / len(shootings)
+            print(f"| {N} | {B} | {t_ours:.3f} | {1e3 * t_ours / B:.1f} | {int(result.iterations.max())} | "
+                  f"{t_croc:.3f} | {t_croc / t_ours:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
