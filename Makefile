@@ -16,7 +16,7 @@ export IPYTHONDIR := /tmp/sydebo-$(USER)-ipython
 export PIP_CACHE_DIR := /tmp/sydebo-$(USER)-pip-cache
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: demo test test-slow bench clean
+.PHONY: demo test test-slow bench browser clean
 
 # Runtime environment: torch first, on its own, then the pinned rest.
 $(VENV)/.runtime: requirements.txt pyproject.toml
@@ -31,10 +31,17 @@ $(VENV)/.dev: $(VENV)/.runtime requirements-dev.txt
 	$(PIP) install --quiet -r requirements-dev.txt
 	touch $@
 
+# Headless Chromium renders replay.html in the viewer's test (Debian package; installing it needs
+# root, as CI has). Without it the browser tests skip and say so.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
+		echo "chromium is not installed: the browser tests will skip"
+
 demo: $(VENV)/.runtime
 	$(PY) -m sydebo demo
 
-test: $(VENV)/.dev
+test: $(VENV)/.dev browser
 	$(PY) -m pytest -q
 
 test-slow: $(VENV)/.dev
@@ -42,6 +49,7 @@ test-slow: $(VENV)/.dev
 
 bench: $(VENV)/.dev
 	$(PY) benchmarks/bench_dynamics.py
+	$(PY) benchmarks/bench_symbolic.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,689 @@
+"""Run records: one folder per run, an MCAP file with every stream plus summary tables for pandas.
+
+A run folder holds
+
+* ``run.mcap`` -- JSON messages with JSON-schema schemas (so Foxglove opens it as it is) on the
+  channels in `TOPICS`, and MCAP metadata records: ``sydebo.run`` (record schema version, start time,
+  scene, seed), ``config`` and ``scene`` (JSON), ``versions`` (Python and package versions), ``git``
+  (revision of the source tree), ``metadata`` (the run's free-form metadata) and, written last,
+  ``sydebo.run_end`` (``complete``: ``"true"`` or ``"false"`` with the error). Chunks are flushed after
+  every segment and at least every ``flush_interval`` seconds, so a process killed midway leaves a
+  readable file: `load_run` reads what it holds and reports the run as incomplete.
+* ``summary.parquet`` and ``summary.csv`` -- one row per segment (action, times, cost, status, peak
+  torque, residuals at the last ADMM iteration), written when the run completes;
+* ``replay.html`` -- the standalone meshcat replay (`sydebo.viz.write_replay_html`), written when the
+  run completes if the scene is known;
+* ``tracking.parquet``/``tracking.csv`` -- added by `write_tracking` (``python -m sydebo track``).
+
+Message times: trajectory channels (``/plan/...``) use the plan time of the knot as log time; solver
+and search channels (``/solver/...``, ``/search/...``, ``/timings``) the wall time since the run
+started. Floats are written with Python's shortest round-trip repr, so reading back is exact; NaN is
+written as ``null``.
+
+`load_run(dir)` returns a `RunRecord`: a dict of pandas DataFrames (``actions``, ``joints``,
+``gripper``, ``object_poses``, ``contact_forces``, ``residuals``, ``search_events``, ``timings``,
+``summary`` and, when present, ``tracking``) with ``.metadata``, ``.complete`` and ``.problems``.
+`load_rundata(dir)` rebuilds the `sydebo.trajectory.RunData`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import struct
+import subprocess
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import pandas as pd
+
+from .trajectory import N_JOINTS, RunData, Segment, as_rundata
+
+SCHEMA_VERSION = 1
+FORMAT_NAME = "sydebo-run"
+MCAP_FILE = "run.mcap"
+SUMMARY_FILE = "summary.parquet"
+SUMMARY_CSV = "summary.csv"
+REPLAY_FILE = "replay.html"
+TRACKING_FILE = "tracking.parquet"
+TRACKING_CSV = "tracking.csv"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+REQUIRED_FILES = (MCAP_FILE, SUMMARY_FILE, REPLAY_FILE)
+PACKAGES = ("numpy", "torch", "scipy", "pyperplan", "mcap", "pandas", "pyarrow", "meshcat", "mujoco", "sydebo")
+
+JOINT_COLUMNS = tuple(f"q{i + 1}" for i in range(N_JOINTS))
+VELOCITY_COLUMNS = tuple(f"qd{i + 1}" for i in range(N_JOINTS))
+TORQUE_COLUMNS = tuple(f"tau{i + 1}" for i in range(N_JOINTS))
+
+
+class RunRecordError(ValueError):
+    """A run folder that is missing files, is not a sydebo run, or was written by another version."""
+
+
+class IncompleteRunWarning(UserWarning):
+    """The run folder holds a run that did not finish (crashed or killed): only part of it is there."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Channels and their JSON schemas
+# ------------------------------------------------------------------------------------------------
+def _vector(n: int | None = None, nullable: bool = False) -> dict:
+    item = {"type": ["number", "null"] if nullable else "number"}
+    schema: dict[str, Any] = {"type": "array", "items": item}
+    if n is not None:
+        schema.update(minItems=n, maxItems=n)
+    return schema
+
+
+_NUMBER_OR_NULL = {"type": ["number", "null"]}
+_STRING_OR_NULL = {"type": ["string", "null"]}
+
+
+def _object(title: str, properties: dict, required: Iterable[str] | None = None) -> dict:
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "type": "object",
+            "properties": properties, "required": list(required if required is not None else properties)}
+
+
+TOPICS: dict[str, tuple[str, dict]] = {
+    "/plan/actions": ("sydebo.Action", _object("sydebo.Action", {
+        "segment": {"type": "integer"}, "action": {"type": "string"},
+        "t_start": {"type": "number"}, "t_end": {"type": "number"}, "n_knots": {"type": "integer"},
+        "cost": _NUMBER_OR_NULL, "status": {"type": "string"}, "held_object": _STRING_OR_NULL,
+        "objects": {"type": "array", "items": {"type": "string"}}, "contact_dim": {"type": "integer"},
+        "info": {"type": "object"}})),
+    "/plan/joints": ("sydebo.JointState", _object("sydebo.JointState", {
+        "segment": {"type": "integer"}, "knot": {"type": "integer"}, "t": {"type": "number"},
+        "q": _vector(N_JOINTS), "qd": _vector(N_JOINTS),
+        "tau": {"type": ["array", "null"], "items": {"type": "number"}}})),
+    "/plan/gripper": ("sydebo.Gripper", _object("sydebo.Gripper", {
+        "segment": {"type": "integer"}, "knot": {"type": "integer"}, "t": {"type": "number"},
+        "width": {"type": "number"}})),
+    "/plan/object_poses": ("sydebo.ObjectPose", _object("sydebo.ObjectPose", {
+        "segment": {"type": "integer"}, "knot": {"type": "integer"}, "t": {"type": "number"},
+        "object": {"type": "string"},
+        "position": _object("position", {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}),
+        "orientation": _object("orientation", {"w": {"type": "number"}, "x": {"type": "number"},
+                                               "y": {"type": "number"}, "z": {"type": "number"}})})),
+    "/plan/contact_forces": ("sydebo.ContactForce", _object("sydebo.ContactForce", {
+        "segment": {"type": "integer"}, "knot": {"type": "integer"}, "t": {"type": "number"},
+        "lam": _vector()})),
+    "/solver/residuals": ("sydebo.Residual", _object("sydebo.Residual", {
+        "segment": {"type": "integer"}, "action": {"type": "string"}, "iteration": {"type": "integer"},
+        "residuals": {"type": "object", "additionalProperties": _NUMBER_OR_NULL}})),
+    "/search/events": ("sydebo.SearchEvent", _object("sydebo.SearchEvent", {
+        "wall_time": {"type": "number"}, "kind": {"type": "string"}, "data": {"type": "object"}})),
+    "/timings": ("sydebo.Timing", _object("sydebo.Timing", {
+        "phase": {"type": "string"}, "seconds": {"type": "number"}, "wall_time": {"type": "number"}})),
+}
+
+
+# ------------------------------------------------------------------------------------------------
+# JSON helpers: exact floats, NaN as null
+# ------------------------------------------------------------------------------------------------
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float):
+        return None if math.isnan(value) or math.isinf(value) else value
+    if isinstance(value, (np.floating,)):
+        return _jsonable(float(value))
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "detach"):
+        return _jsonable(value.detach().cpu().numpy())
+    return value
+
+
+def _dumps(value: Any) -> bytes:
+    return json.dumps(_jsonable(value), allow_nan=False, separators=(",", ":")).encode()
+
+
+def _nan(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _is_nan(value) -> bool:
+    return isinstance(value, float) and math.isnan(value)
+
+
+def _ns(seconds: float) -> int:
+    return max(0, int(round(seconds * 1e9)))
+
+
+# ------------------------------------------------------------------------------------------------
+# Provenance
+# ------------------------------------------------------------------------------------------------
+def package_versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def git_revision(path: str | Path | None = None) -> dict[str, str]:
+    """The source tree's git revision and whether it has uncommitted changes (read-only git calls)."""
+    root = Path(path) if path is not None else Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        if rev.returncode != 0:
+            return {"revision": "unknown", "dirty": "unknown"}
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, timeout=10)
+        dirty = "unknown" if status.returncode != 0 else str(bool(status.stdout.strip())).lower()
+        return {"revision": rev.stdout.strip(), "dirty": dirty}
+    except (OSError, subprocess.SubprocessError):
+        return {"revision": "unknown", "dirty": "unknown"}
+
+
+# ------------------------------------------------------------------------------------------------
+# Writing
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class RecordConfig:
+    """How runs are written. ``chunk_size`` is MCAP's chunk target in bytes; ``flush_interval`` the
+    longest time (s) buffered messages wait before being flushed to disk; ``fsync`` also forces them
+    to the disk (not just the OS); ``compression``: ``"zstd"``, ``"lz4"`` or ``"none"``."""
+
+    chunk_size: int = 1 << 20
+    flush_interval: float = 1.0
+    fsync: bool = True
+    compression: str = "zstd"
+    replay_html: bool = True
+
+
+class RunWriter:
+    """Streams one run into a run folder; use as a context manager.
+
+    >>> with RunWriter("runs/demo", scene="clutter", config=cfg, seed=0) as writer:  # doctest: +SKIP
+    ...     writer.add_event("expand", node=3, cost=1.2)
+    ...     writer.add_segment(segment)
+    ...     writer.finish()
+
+    Leaving the ``with`` block without `finish` (or on an exception) closes the MCAP file properly
+    but marks the run incomplete. A process that dies leaves a file without its summary section,
+    which `load_run` still reads.
+    """
+
+    def __init__(self, directory: str | Path, *, scene: str = "", scene_data: dict | None = None,
+                 config: dict | None = None, seed: int | None = None, metadata: dict | None = None,
+                 overwrite: bool = False, record_config: RecordConfig = RecordConfig()):
+        from mcap.writer import CompressionType, Writer
+
+        self.directory = Path(directory)
+        self.record_config = record_config
+        if self.directory.exists() and any(self.directory.iterdir()) and not overwrite:
+            raise RunRecordError(f"run folder {self.directory} is not empty (pass overwrite=True to replace it)")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV):
+            (self.directory / name).unlink(missing_ok=True)
+        compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if record_config.compression not in compression:
+            raise ValueError(f"compression must be one of {sorted(compression)}, got {record_config.compression!r}")
+        self._file = open(self.directory / MCAP_FILE, "wb")
+        self._writer = Writer(self._file, chunk_size=record_config.chunk_size,
+                              compression=compression[record_config.compression])
+        self._writer.start(profile="", library=f"sydebo {_version('sydebo')} / mcap {_version('mcap')}")
+        self._channels = {}
+        for topic, (schema_name, schema) in TOPICS.items():
+            schema_id = self._writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+        self._start = time.time()
+        self._start_monotonic = time.monotonic()
+        self._last_flush = self._start_monotonic
+        self._sequence = 0
+        self.segments: list[Segment] = []
+        self.scene, self.scene_data, self.seed = scene, scene_data, seed
+        self.config = dict(config or {})
+        self.metadata = dict(metadata or {})
+        self._closed = False
+        self.complete = False
+        started = _dt.datetime.fromtimestamp(self._start, _dt.timezone.utc).isoformat()
+        self._writer.add_metadata("sydebo.run", {"format": FORMAT_NAME, "schema_version": str(SCHEMA_VERSION),
+                                                 "started": started, "scene": str(scene),
+                                                 "seed": "" if seed is None else str(int(seed))})
+        self._writer.add_metadata("config", {"json": _dumps(self.config).decode()})
+        if scene_data is not None:
+            self._writer.add_metadata("scene", {"json": _dumps(scene_data).decode()})
+        self._writer.add_metadata("versions", package_versions())
+        self._writer.add_metadata("git", git_revision())
+        self._writer.add_metadata("metadata", {"json": _dumps(self.metadata).decode()})
+        self.flush()
+
+    # -- context manager --------------------------------------------------------------------
+    def __enter__(self) -> "RunWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if not self._closed:
+            error = "" if exc is None else f"{exc_type.__name__}: {exc}"
+            self._close(complete=False, error=error or "finish() was not called")
+
+    # -- streaming ------------------------------------------------------------------------
+    def _wall(self) -> float:
+        return time.monotonic() - self._start_monotonic
+
+    def _add(self, topic: str, message: dict, log_time: float) -> None:
+        if self._closed:
+            raise RunRecordError("RunWriter is closed")
+        now = time.time_ns()
+        self._writer.add_message(self._channels[topic], log_time=_ns(log_time), data=_dumps(message),
+                                 publish_time=now, sequence=self._sequence)
+        self._sequence += 1
+
+    def _maybe_flush(self) -> None:
+        if time.monotonic() - self._last_flush >= self.record_config.flush_interval:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push everything written so far to disk."""
+        self._writer.flush()
+        if self.record_config.fsync:
+            os.fsync(self._file.fileno())
+        self._last_flush = time.monotonic()
+
+    def add_segment(self, segment: Segment) -> None:
+        """Record one segment on every ``/plan`` channel (and its residual history), then flush."""
+        if not isinstance(segment, Segment):
+            raise TypeError(f"add_segment expects a Segment, got {type(segment).__name__}")
+        i = len(self.segments)
+        self._add("/plan/actions", {
+            "segment": i, "action": segment.action, "t_start": segment.t_start, "t_end": segment.t_end,
+            "n_knots": int(segment.t.size), "cost": segment.cost, "status": segment.status,
+            "held_object": segment.held_object, "objects": sorted(segment.object_poses),
+            "contact_dim": 0 if segment.lam is None else int(segment.lam.shape[1]), "info": segment.info,
+        }, segment.t_start)
+        for k, t in enumerate(segment.t.tolist()):
+            self._add("/plan/joints", {"segment": i, "knot": k, "t": t, "q": segment.q[k], "qd": segment.qd[k],
+                                       "tau": segment.tau[k] if k < segment.n_intervals else None}, t)
+            if segment.gripper is not None:
+                self._add("/plan/gripper", {"segment": i, "knot": k, "t": t, "width": float(segment.gripper[k])}, t)
+            for name in sorted(segment.object_poses):
+                p = segment.object_poses[name][k].tolist()
+                self._add("/plan/object_poses", {"segment": i, "knot": k, "t": t, "object": name,
+                                                 "position": {"x": p[0], "y": p[1], "z": p[2]},
+                                                 "orientation": {"w": p[3], "x": p[4], "y": p[5], "z": p[6]}}, t)
+            if segment.lam is not None and k < segment.n_intervals:
+                self._add("/plan/contact_forces", {"segment": i, "knot": k, "t": t, "lam": segment.lam[k]}, t)
+        self.add_residuals(i, segment.action, segment.residuals, flush=False)
+        self.segments.append(segment)
+        self.flush()
+
+    def add_residuals(self, segment: int, action: str, residuals: dict[str, Iterable[float]],
+                      flush: bool = False) -> None:
+        """Residual histories of one segment's ADMM refinement, one message per iteration."""
+        histories = {name: np.asarray(values, dtype=np.float64).reshape(-1) for name, values in residuals.items()}
+        if not histories:
+            return
+        n = max(h.size for h in histories.values())
+        wall = self._wall()
+        for it in range(n):
+            values = {name: (float(h[it]) if it < h.size else None) for name, h in histories.items()}
+            self._add("/solver/residuals", {"segment": int(segment), "action": action, "iteration": it,
+                                            "residuals": values}, wall)
+        self.flush() if flush else self._maybe_flush()
+
+    def add_event(self, kind: str, **data: Any) -> None:
+        """A search event (``expand``, ``goal``, ``prune``, ...) with JSON-serialisable fields."""
+        wall = self._wall()
+        self._add("/search/events", {"wall_time": wall, "kind": str(kind), "data": data}, wall)
+        self._maybe_flush()
+
+    def add_timing(self, phase: str, seconds: float) -> None:
+        wall = self._wall()
+        self._add("/timings", {"phase": str(phase), "seconds": float(seconds), "wall_time": wall}, wall)
+        self._maybe_flush()
+
+    # -- closing --------------------------------------------------------------------------
+    def finish(self, replay_html: bool | None = None) -> Path:
+        """Mark the run complete, close the MCAP file and write the summary tables (and the replay
+        page when the scene is known). Returns the run folder."""
+        if self._closed:
+            raise RunRecordError("RunWriter already closed")
+        self._close(complete=True)
+        summary = summary_table(self.segments)
+        _write_table(summary, self.directory / SUMMARY_FILE, self.directory / SUMMARY_CSV)
+        if replay_html if replay_html is not None else self.record_config.replay_html:
+            from . import viz  # local import: the viewer is optional for writing MCAP alone
+
+            scene = self._scene_object()
+            run = RunData(segments=self.segments, scene=self.scene, config=self.config, metadata=self.metadata,
+                          scene_data=self.scene_data, seed=self.seed)
+            viz.write_replay_html(run, scene, self.directory / REPLAY_FILE)
+        return self.directory
+
+    def _scene_object(self):
+        from .scenes import load_scene, scene_from_dict
+
+        if self.scene_data is not None:
+            return scene_from_dict(self.scene_data)
+        if not self.scene:
+            raise RunRecordError("cannot write replay.html: the run names no scene (pass scene= or scene_data=)")
+        return load_scene(self.scene)
+
+    def _close(self, complete: bool, error: str = "") -> None:
+        self._closed = True
+        self.complete = complete
+        finished = _dt.datetime.now(_dt.timezone.utc).isoformat()
+        self._writer.add_metadata("sydebo.run_end", {"complete": str(complete).lower(), "error": error,
+                                                     "finished": finished, "segments": str(len(self.segments))})
+        self._writer.finish()
+        self._file.flush()
+        if self.record_config.fsync:
+            os.fsync(self._file.fileno())
+        self._file.close()
+
+
+def _version(name: str) -> str:
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def write_run(plan_or_rundata: Any, directory: str | Path, *, overwrite: bool = False,
+              record_config: RecordConfig = RecordConfig(), replay_html: bool | None = None) -> Path:
+    """Write a finished run (a `RunData` or the planner's ``Plan``) as a complete run folder."""
+    run = as_rundata(plan_or_rundata)
+    with RunWriter(directory, scene=run.scene, scene_data=run.scene_data, config=run.config, seed=run.seed,
+                   metadata=run.metadata, overwrite=overwrite, record_config=record_config) as writer:
+        for event in run.search_events:
+            event = dict(event)
+            writer.add_event(event.pop("kind", "event"), **event)
+        for phase, seconds in run.timings.items():
+            writer.add_timing(phase, seconds)
+        for segment in run.segments:
+            writer.add_segment(segment)
+        return writer.finish(replay_html=replay_html)
+
+
+def summary_table(segments: list[Segment]) -> pd.DataFrame:
+    """One row per segment: index, action, times, knots, cost, status, held object, peak |tau| and
+    |qd|, and each residual's last value (``res_<name>``)."""
+    rows = []
+    for i, s in enumerate(segments):
+        row = {"segment": i, "action": s.action, "t_start": s.t_start, "t_end": s.t_end, "duration": s.duration,
+               "n_knots": int(s.t.size), "cost": s.cost, "status": s.status, "held_object": s.held_object or "",
+               "max_abs_tau": float(np.max(np.abs(s.tau))), "max_abs_qd": float(np.max(np.abs(s.qd))),
+               "admm_iterations": max((h.size for h in s.residuals.values()), default=0)}
+        for name, history in sorted(s.residuals.items()):
+            row[f"res_{name}"] = float(history[-1]) if history.size else math.nan
+        rows.append(row)
+    columns = ["segment", "action", "t_start", "t_end", "duration", "n_knots", "cost", "status", "held_object",
+               "max_abs_tau", "max_abs_qd", "admm_iterations"]
+    return pd.DataFrame(rows, columns=columns if not rows else None)
+
+
+def _write_table(frame: pd.DataFrame, parquet: Path, csv: Path) -> None:
+    frame = frame.copy()
+    frame.attrs = {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION}
+    frame.to_parquet(parquet, index=False)
+    frame.to_csv(csv, index=False, float_format="%.17g")
+
+
+def write_tracking(directory: str | Path, report: Any) -> Path:
+    """Add a tracking report (`sydebo.sim.TrackingReport`) to an existing run folder as
+    ``tracking.parquet``/``tracking.csv``: its per-segment table with the run-level errors."""
+    directory = Path(directory)
+    if not (directory / MCAP_FILE).is_file():
+        raise RunRecordError(f"{directory} is not a run folder (no {MCAP_FILE})")
+    table = report.segments.copy()
+    table["fingertip_error_mean_run"] = report.fingertip_error_mean
+    table["fingertip_error_max_run"] = report.fingertip_error_max
+    table["feedforward"] = report.feedforward
+    path = directory / TRACKING_FILE
+    existing = None
+    if path.is_file():
+        existing = pd.read_parquet(path)
+        existing = existing[existing["feedforward"] != report.feedforward]
+    if existing is not None and len(existing):
+        table = pd.concat([existing, table], ignore_index=True)
+    _write_table(table, path, directory / TRACKING_CSV)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading
+# ------------------------------------------------------------------------------------------------
+class RunRecord(dict):
+    """`load_run`'s result: a dict of DataFrames with the run's metadata.
+
+    ``metadata``: name -> dict of the MCAP metadata records (JSON values decoded: ``config``,
+    ``scene`` and ``metadata`` are dicts); ``complete``: whether the run finished; ``problems``: what
+    was wrong with an incomplete file (no summary section, truncated record, ...); ``path``.
+    """
+
+    metadata: dict[str, Any]
+    complete: bool
+    problems: list[str]
+    path: Path
+
+    @property
+    def config(self) -> dict:
+        return self.metadata.get("config", {})
+
+
+def _read_mcap(path: Path) -> tuple[list[tuple[str, dict]], dict[str, dict], list[str], bool]:
+    """All messages (topic, decoded JSON) in file order, the metadata, problems and whether the file
+    has its footer. Tolerates a truncated file: reads up to the last whole record."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    messages, metadata, problems = [], {}, []
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    has_footer = False
+    with open(path, "rb") as stream:
+        magic = stream.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            raise RunRecordError(f"{path} is not a readable MCAP file (it starts with {magic[:8]!r}, "
+                                 f"not the MCAP magic {MCAP_MAGIC!r})")
+        stream.seek(0)
+        reader = StreamReader(stream, skip_magic=False, emit_chunks=False)
+        records = reader.records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except (McapError, struct.error, EOFError) as error:
+                problems.append(f"file ends inside a record ({type(error).__name__}: {error}); "
+                                "read every whole record before it")
+                break
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    raise RunRecordError(f"{path}: message on unknown channel {record.channel_id}")
+                messages.append((channel.topic, json.loads(record.data)))
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Footer):
+                has_footer = True
+    if not has_footer:
+        problems.append("no MCAP footer (the writing process stopped before closing the file)")
+    return messages, metadata, problems, has_footer
+
+
+def _check_format(path: Path, metadata: dict[str, dict]) -> None:
+    run = metadata.get("sydebo.run")
+    if run is None or run.get("format") != FORMAT_NAME:
+        raise RunRecordError(f"{path} is not a sydebo run record (no 'sydebo.run' metadata)")
+    version = run.get("schema_version")
+    if version != str(SCHEMA_VERSION):
+        raise RunRecordError(f"{path} was written with run-record schema version {version}; this sydebo "
+                             f"reads version {SCHEMA_VERSION} (re-run the plan or use a matching sydebo)")
+
+
+def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
+    """Read a run folder into a `RunRecord` (a dict of DataFrames; see the module docstring).
+
+    Raises `RunRecordError` for a folder that does not exist, has no ``run.mcap``, is from another
+    record schema version, or -- for a complete run and ``strict`` -- lacks ``summary.parquet`` or
+    ``replay.html``. An incomplete run (crashed, killed) is read as far as it goes, with
+    ``complete=False``, its ``problems`` listed and an `IncompleteRunWarning`.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise RunRecordError(f"run folder {directory} does not exist")
+    mcap_path = directory / MCAP_FILE
+    if not mcap_path.is_file():
+        raise RunRecordError(f"run folder {directory} has no {MCAP_FILE}: not a run folder, or the run never started")
+    try:
+        messages, raw_metadata, problems, has_footer = _read_mcap(mcap_path)
+    except RunRecordError:
+        raise
+    except Exception as error:
+        raise RunRecordError(f"{mcap_path} is not a readable MCAP file: {type(error).__name__}: {error}") from None
+    _check_format(mcap_path, raw_metadata)
+    end = raw_metadata.get("sydebo.run_end")
+    complete = bool(end) and end.get("complete") == "true" and has_footer
+    if end is None:
+        problems.append("no 'sydebo.run_end' metadata: the run did not finish")
+    elif end.get("complete") != "true":
+        problems.append(f"the run stopped early: {end.get('error') or 'unknown reason'}")
+
+    metadata: dict[str, Any] = {}
+    for name, values in raw_metadata.items():
+        if set(values) == {"json"}:
+            metadata[name] = json.loads(values["json"])
+        else:
+            metadata[name] = values
+
+    record = RunRecord(_frames(messages))
+    record.metadata, record.complete, record.problems, record.path = metadata, complete, problems, directory
+
+    summary_path = directory / SUMMARY_FILE
+    if complete:
+        missing = [name for name in REQUIRED_FILES if not (directory / name).is_file()]
+        if missing and strict:
+            raise RunRecordError(f"run folder {directory} is missing {', '.join(missing)} "
+                                 "(load_run(..., strict=False) reads the MCAP alone)")
+    if summary_path.is_file():
+        summary = pd.read_parquet(summary_path)
+        version = summary.attrs.get("schema_version")
+        if version is not None and int(version) != SCHEMA_VERSION:
+            raise RunRecordError(f"{summary_path} has run-record schema version {version}; this sydebo reads "
+                                 f"version {SCHEMA_VERSION}")
+        record["summary"] = summary
+    else:
+        record["summary"] = summary_table(_segments(record))
+    tracking_path = directory / TRACKING_FILE
+    if tracking_path.is_file():
+        record["tracking"] = pd.read_parquet(tracking_path)
+    if not complete:
+        warnings.warn(f"run {directory} is incomplete: {'; '.join(problems)}", IncompleteRunWarning, stacklevel=2)
+    return record
+
+
+def _frames(messages: list[tuple[str, dict]]) -> dict[str, pd.DataFrame]:
+    by_topic: dict[str, list[dict]] = {topic: [] for topic in TOPICS}
+    for topic, message in messages:
+        by_topic.setdefault(topic, []).append(message)
+
+    actions = pd.DataFrame([{**{k: v for k, v in m.items() if k not in ("objects", "info")},
+                             "cost": _nan(m["cost"]), "objects": list(m["objects"]),
+                             "info": m["info"]} for m in by_topic["/plan/actions"]],
+                           columns=["segment", "action", "t_start", "t_end", "n_knots", "cost", "status",
+                                    "held_object", "contact_dim", "objects", "info"])
+
+    joint_rows = by_topic["/plan/joints"]
+    nan7 = [math.nan] * N_JOINTS
+    joints = pd.DataFrame({
+        "segment": np.array([m["segment"] for m in joint_rows], dtype=np.int64),
+        "knot": np.array([m["knot"] for m in joint_rows], dtype=np.int64),
+        "t": np.array([m["t"] for m in joint_rows], dtype=np.float64),
+    })
+    for name, columns in (("q", JOINT_COLUMNS), ("qd", VELOCITY_COLUMNS), ("tau", TORQUE_COLUMNS)):
+        values = np.array([m[name] if m[name] is not None else nan7 for m in joint_rows],
+                          dtype=np.float64).reshape(-1, N_JOINTS)
+        for j, column in enumerate(columns):
+            joints[column] = values[:, j]
+
+    gripper = pd.DataFrame(by_topic["/plan/gripper"], columns=["segment", "knot", "t", "width"])
+    poses = pd.DataFrame([{"segment": m["segment"], "knot": m["knot"], "t": m["t"], "object": m["object"],
+                           "x": m["position"]["x"], "y": m["position"]["y"], "z": m["position"]["z"],
+                           "qw": m["orientation"]["w"], "qx": m["orientation"]["x"], "qy": m["orientation"]["y"],
+                           "qz": m["orientation"]["z"]} for m in by_topic["/plan/object_poses"]],
+                         columns=["segment", "knot", "t", "object", "x", "y", "z", "qw", "qx", "qy", "qz"])
+    contact_rows = by_topic["/plan/contact_forces"]
+    width = max((len(m["lam"]) for m in contact_rows), default=0)
+    contact = pd.DataFrame([{"segment": m["segment"], "knot": m["knot"], "t": m["t"],
+                             **{f"lam{j}": v for j, v in enumerate(m["lam"])}} for m in contact_rows],
+                           columns=["segment", "knot", "t", *[f"lam{j}" for j in range(width)]])
+    residuals = pd.DataFrame([{"segment": m["segment"], "action": m["action"], "iteration": m["iteration"],
+                               "name": name, "value": _nan(value)}
+                              for m in by_topic["/solver/residuals"] for name, value in m["residuals"].items()],
+                             columns=["segment", "action", "iteration", "name", "value"])
+    events = pd.DataFrame([{"wall_time": m["wall_time"], "kind": m["kind"], **m["data"]}
+                           for m in by_topic["/search/events"]])
+    if events.empty:
+        events = pd.DataFrame(columns=["wall_time", "kind"])
+    timings = pd.DataFrame(by_topic["/timings"], columns=["phase", "seconds", "wall_time"])
+    return {"actions": actions, "joints": joints, "gripper": gripper, "object_poses": poses,
+            "contact_forces": contact, "residuals": residuals, "search_events": events, "timings": timings}
+
+
+def _segments(record: dict[str, pd.DataFrame]) -> list[Segment]:
+    """Rebuild the segments whose every knot is in the record (a segment cut by a crash is dropped)."""
+    joints, gripper, poses, contact, residuals = (record[k] for k in
+                                                  ("joints", "gripper", "object_poses", "contact_forces", "residuals"))
+    segments = []
+    for row in record["actions"].itertuples(index=False):
+        i = row.segment
+        rows = joints[joints["segment"] == i]
+        if len(rows) != row.n_knots:
+            break
+        t = rows["t"].to_numpy()
+        tau = rows[list(TORQUE_COLUMNS)].to_numpy()[:-1]
+        g = gripper[gripper["segment"] == i]["width"].to_numpy()
+        object_poses = {}
+        for name in row.objects:
+            p = poses[(poses["segment"] == i) & (poses["object"] == name)]
+            object_poses[name] = p[["x", "y", "z", "qw", "qx", "qy", "qz"]].to_numpy()
+        lam = None
+        if row.contact_dim:
+            c = contact[contact["segment"] == i]
+            lam = c[[f"lam{j}" for j in range(row.contact_dim)]].to_numpy()
+        res = residuals[residuals["segment"] == i]
+        histories = {name: group.sort_values("iteration")["value"].to_numpy() for name, group in res.groupby("name", sort=False)}
+        segments.append(Segment(
+            action=row.action, t=t, q=rows[list(JOINT_COLUMNS)].to_numpy(), qd=rows[list(VELOCITY_COLUMNS)].to_numpy(),
+            tau=tau, lam=lam, gripper=g if len(g) else None,
+            held_object=row.held_object if isinstance(row.held_object, str) else None,
+            object_poses=object_poses, cost=row.cost, status=row.status, residuals=histories, info=row.info))
+    return segments
+
+
+def load_rundata(directory: str | Path, strict: bool = True) -> RunData:
+    """Rebuild the `RunData` of a run folder (for replay and tracking); incomplete runs give the
+    segments they hold completely."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IncompleteRunWarning)
+        record = load_run(directory, strict=strict)
+    events = [{"kind": row.pop("kind"), **{k: v for k, v in row.items() if not _is_nan(v)}}
+              for row in record["search_events"].drop(columns=["wall_time"]).to_dict("records")]
+    run = record.metadata.get("sydebo.run", {})
+    seed = run.get("seed", "")
+    return RunData(segments=_segments(record), scene=run.get("scene", ""), config=record.config,
+                   metadata=record.metadata.get("metadata", {}), search_events=events,
+                   timings={r.phase: r.seconds for r in record["timings"].itertuples(index=False)},
+                   scene_data=record.metadata.get("scene"), seed=int(seed) if seed else None)

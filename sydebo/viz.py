@@ -1,0 +1,517 @@
+"""Viewer: meshcat scenes of the robot, tables, belt, bins and boxes, and plan replays.
+
+* `write_replay_html(run, scene, path)` writes a standalone ``replay.html`` (meshcat's static page:
+  the viewer's JavaScript and every drawing command inline, no server, no network) with the plan as
+  an animation: the arm follows the joint trajectory, a held box moves rigidly with the hand, a box
+  released at speed flies ballistically until it lands, boxes recorded in a segment's
+  ``object_poses`` follow those poses, untouched belt boxes and the belt's stripes move at the belt
+  velocity.
+* `LiveViewer` is the live viewer for notebooks. It starts meshcat's server itself, changed in two
+  ways: its web server binds to 127.0.0.1 only (meshcat's own listens on every interface), and it
+  exits when the process that started it dies (meshcat starts it in a new session, where it outlives
+  a killed parent). Use it as a context manager, or call ``close()``; it is also closed at exit.
+
+The scene is built without a server (`build_scene` records meshcat's commands in memory), so writing
+a replay needs no port and leaves no process behind. Robot geometry comes from the URDF's primitive
+visuals (cylinders, spheres, boxes with their materials), posed by `sydebo.kinematics.frame_pose` and
+the scene's robot base pose.
+"""
+
+from __future__ import annotations
+
+import atexit
+import base64
+import contextlib
+import io
+import dataclasses
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .robot import RobotModel, load_robot, rpy_to_matrix
+from .trajectory import RunData, as_rundata
+
+GRAVITY = 9.81
+TABLE_COLOUR = 0x9b7653
+BELT_COLOUR = 0x303030
+BIN_COLOUR = 0x8a8f99
+BOX_COLOURS = {"red": 0xd62020, "black": 0x1a1a1a}
+
+
+class VizError(ValueError):
+    """Bad input to the viewer (no scene, an unknown box, a run without segments...)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """``fps``: animation frames per second of plan time; ``throw_speed``: a box released faster
+    than this (m/s) flies; ``belt_stripe_spacing`` (m) of the belt's moving marks."""
+
+    fps: float = 25.0
+    throw_speed: float = 0.3
+    belt_stripe_spacing: float = 0.25
+    play: bool = True
+
+
+# ------------------------------------------------------------------------------------------------
+# meshcat without a server
+# ------------------------------------------------------------------------------------------------
+class OfflineWindow:
+    """Stands in for meshcat's `ViewerWindow`: keeps the scene tree's commands in memory, as meshcat's
+    server does, so `static_html` needs no server."""
+
+    def __init__(self):
+        self.nodes: dict[str, dict[str, Any]] = {}
+        self.animations: list[bytes] = []
+
+    def send(self, command) -> None:
+        import umsgpack
+
+        data = command.lower()
+        packed = umsgpack.packb(data)
+        kind, path = data["type"], data.get("path", "")
+        if kind == "set_animation":
+            self.animations.append(packed)
+            return
+        if kind == "delete":
+            for key in [k for k in self.nodes if k == path or k.startswith(path.rstrip("/") + "/")]:
+                del self.nodes[key]
+            return
+        node = self.nodes.setdefault(path, {"object": None, "transform": None, "properties": []})
+        if kind == "set_object":
+            node["object"], node["properties"] = packed, []
+        elif kind == "set_transform":
+            node["transform"] = packed
+        elif kind == "set_property":
+            node["properties"].append(packed)
+
+    def commands(self) -> list[bytes]:
+        out = []
+        for node in self.nodes.values():
+            if node["object"] is not None:
+                out.append(node["object"])
+            out.extend(node["properties"])
+            if node["transform"] is not None:
+                out.append(node["transform"])
+        return out + self.animations
+
+    def static_html(self) -> str:
+        """The page meshcat's server would give for this scene (its ``get_scene`` answer)."""
+        from meshcat.servers.zmqserver import VIEWER_ROOT
+
+        script = Path(VIEWER_ROOT, "main.min.js").read_text()
+        commands = "".join(
+            'fetch("data:application/octet-binary;base64,{}")\n'
+            "    .then(res => res.arrayBuffer())\n"
+            "    .then(buffer => viewer.handle_command_bytearray(new Uint8Array(buffer)));\n".format(
+                base64.b64encode(c).decode()) for c in self.commands())
+        return ("<!DOCTYPE html>\n<html>\n<head><meta charset=utf-8><title>sydebo replay</title></head>\n<body>\n"
+                '<div id="meshcat-pane"></div>\n<script>\n' + script + "\n</script>\n<script>\n"
+                'var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));\n' + commands +
+                "</script>\n<style> body {margin: 0;} #meshcat-pane {width: 100vw; height: 100vh; overflow: hidden;} "
+                "</style>\n</body>\n</html>\n")
+
+
+def offline_visualizer():
+    """A meshcat `Visualizer` that records into an `OfflineWindow` (``vis.window``)."""
+    import meshcat
+
+    return meshcat.Visualizer(window=OfflineWindow())
+
+
+# ------------------------------------------------------------------------------------------------
+# Geometry
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Visual:
+    link: str
+    kind: str  # "box", "cylinder", "sphere"
+    size: tuple[float, ...]  # box: (x, y, z); cylinder: (radius, length); sphere: (radius,)
+    origin: np.ndarray  # 4x4 in the link frame
+    colour: int
+
+
+def _rgb(rgba: str) -> int:
+    r, g, b = (min(255, max(0, int(round(float(v) * 255)))) for v in rgba.split()[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def urdf_visuals(urdf_path: str | Path) -> list[Visual]:
+    """The primitive visuals of a URDF (meshes are not supported and raise `VizError`)."""
+    root = ET.parse(urdf_path).getroot()
+    materials = {m.get("name"): _rgb(m.find("color").get("rgba")) for m in root.findall("material")
+                 if m.find("color") is not None}
+    visuals = []
+    for link in root.findall("link"):
+        for visual in link.findall("visual"):
+            origin = visual.find("origin")
+            xyz = [float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()]
+            rpy = [float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()]
+            transform = np.eye(4)
+            transform[:3, :3] = rpy_to_matrix(*rpy).numpy()
+            transform[:3, 3] = xyz
+            material = visual.find("material")
+            colour = 0x888888
+            if material is not None:
+                colour = materials.get(material.get("name"), colour)
+                if material.find("color") is not None:
+                    colour = _rgb(material.find("color").get("rgba"))
+            geometry = visual.find("geometry")[0]
+            if geometry.tag == "box":
+                size = tuple(float(v) for v in geometry.get("size").split())
+            elif geometry.tag == "cylinder":
+                size = (float(geometry.get("radius")), float(geometry.get("length")))
+            elif geometry.tag == "sphere":
+                size = (float(geometry.get("radius")),)
+            else:
+                raise VizError(f"{urdf_path}: link {link.get('name')} has a {geometry.tag} visual; only primitives are drawn")
+            visuals.append(Visual(link.get("name"), geometry.tag, size, transform, colour))
+    return visuals
+
+
+def _geometry(kind: str, size):
+    import meshcat.geometry as g
+
+    if kind == "box":
+        return g.Box(list(size))
+    if kind == "sphere":
+        return g.Sphere(size[0])
+    return g.Cylinder(size[1], size[0])
+
+
+# meshcat cylinders run along y; URDF cylinders along z
+_CYLINDER_FIX = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
+
+
+def _pose(position, yaw: float = 0.0) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    transform = np.eye(4)
+    transform[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    transform[:3, 3] = position
+    return transform
+
+
+def _quat_matrix(wxyz) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: ReplayConfig = ReplayConfig()) -> None:
+    """Draw the scene (and the robot at ``q``, default zeros) into a meshcat visualizer ``vis``."""
+    import meshcat.geometry as g
+
+    robot = robot or load_robot(scene.robot.model)
+    vis["sydebo"].delete()
+    root = vis["sydebo"]
+    for visual_index, visual in enumerate(urdf_visuals(robot.urdf_path)):
+        origin = visual.origin @ _CYLINDER_FIX if visual.kind == "cylinder" else visual.origin
+        node = root["robot"][visual.link][f"visual_{visual_index}"]
+        node.set_object(_geometry(visual.kind, visual.size), g.MeshLambertMaterial(color=visual.colour))
+        node.set_transform(origin)
+    for table in scene.tables:
+        node = root["tables"][table.name]
+        node.set_object(g.Box([table.size[0], table.size[1], table.thickness]), g.MeshLambertMaterial(color=TABLE_COLOUR))
+        node.set_transform(_pose((*table.centre, table.top_z - table.thickness / 2), table.yaw))
+    if scene.belt is not None:
+        belt = scene.belt
+        node = root["belt"]["surface"]
+        node.set_object(g.Box([belt.size[0], belt.size[1], belt.thickness]), g.MeshLambertMaterial(color=BELT_COLOUR))
+        node.set_transform(_pose((*belt.centre, belt.top_z - belt.thickness / 2), belt.yaw))
+        spacing = config.belt_stripe_spacing
+        for i, offset in enumerate(np.arange(-6.0, 6.0, spacing)):
+            stripe = root["belt"]["stripes"][f"stripe_{i}"]
+            stripe.set_object(g.Box([belt.size[0] * 0.98, 0.02, 0.002]), g.MeshLambertMaterial(color=0x707070))
+            local = np.array([0.0, offset])
+            c, s = math.cos(belt.yaw), math.sin(belt.yaw)
+            xy = np.array(belt.centre) + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
+            stripe.set_transform(_pose((*xy, belt.top_z + 0.001), belt.yaw))
+    for bin_ in scene.bins:
+        depth, width, height = bin_.size
+        wall = 0.01
+        parts = {"bottom": ([0, 0, wall / 2], [depth, width, wall]),
+                 "wall_x+": ([depth / 2 - wall / 2, 0, height / 2], [wall, width, height]),
+                 "wall_x-": ([-depth / 2 + wall / 2, 0, height / 2], [wall, width, height]),
+                 "wall_y+": ([0, width / 2 - wall / 2, height / 2], [depth, wall, height]),
+                 "wall_y-": ([0, -width / 2 + wall / 2, height / 2], [depth, wall, height])}
+        base = _pose((*bin_.centre, bin_.bottom_z), bin_.yaw)
+        for part, (position, size) in parts.items():
+            node = root["bins"][bin_.name][part]
+            node.set_object(g.Box(size), g.MeshLambertMaterial(color=BIN_COLOUR))
+            node.set_transform(base @ _pose(position))
+    for box in scene.boxes:
+        node = root["boxes"][box.name]
+        node.set_object(g.Box(list(box.size)), g.MeshLambertMaterial(color=BOX_COLOURS.get(box.colour, 0x3060c0)))
+        node.set_transform(_pose(box.position, box.yaw))
+    q = np.zeros(robot.nq) if q is None else np.asarray(q, dtype=float)
+    for link, transform in link_poses(robot, scene, q[None]).items():
+        root["robot"][link].set_transform(transform[0])
+    # look at the robot's workspace from the front left, above
+    base = np.array(scene.robot.position)
+    vis["/Cameras/default"].set_transform(_pose(base + [0.4, 0.0, 0.0]))
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [2.2, 1.2, 1.6])
+
+
+def link_poses(robot: RobotModel, scene, q: np.ndarray) -> dict[str, np.ndarray]:
+    """World poses [F, 4, 4] of every URDF link that has visuals, at joint positions ``q`` [F, 7]."""
+    from .kinematics import frame_pose
+
+    base = _pose(scene.robot.position, scene.robot.yaw)
+    links = sorted({v.link for v in urdf_visuals(robot.urdf_path)})
+    out = {}
+    with torch.no_grad():
+        qt = torch.as_tensor(q, dtype=torch.float64)
+        for link in links:
+            out[link] = base @ frame_pose(robot, qt, link).numpy()
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Replay
+# ------------------------------------------------------------------------------------------------
+def _rest_height(scene, xy, half_height: float) -> float:
+    """Centre height at which a falling box of half height ``half_height`` lands at ``xy``."""
+    best = half_height  # the floor
+    for surface in scene.surfaces():
+        if surface.contains_xy(xy):
+            best = max(best, surface.top_z + half_height)
+    for bin_ in scene.bins:
+        local = (np.asarray(xy) - bin_.centre) @ np.array([[math.cos(bin_.yaw), math.sin(bin_.yaw)],
+                                                           [-math.sin(bin_.yaw), math.cos(bin_.yaw)]]).T
+        if np.all(np.abs(local) <= np.array(bin_.size[:2]) / 2):
+            best = max(best, bin_.bottom_z + 0.01 + half_height)
+    return best
+
+
+def object_poses(run: RunData, scene, times: np.ndarray, hand: np.ndarray, config: ReplayConfig = ReplayConfig()
+                 ) -> dict[str, np.ndarray]:
+    """World poses [F, 4, 4] of every box at ``times``, given the hand's poses [F, 4, 4] (see the
+    module docstring for the rules)."""
+    names = {box.name for box in scene.boxes}
+    for segment in run.segments:
+        unknown = ({segment.held_object} - {None} | set(segment.object_poses)) - names
+        if unknown:
+            raise VizError(f"segment {segment.action!r} moves {sorted(unknown)}, which scene {scene.name!r} lacks")
+    starts = np.array([s.t_start for s in run.segments])
+    ends = np.array([s.t_end for s in run.segments])
+    index = np.searchsorted(starts, times, side="right") - 1
+    active = np.where((index >= 0) & (times <= ends[np.clip(index, 0, None)] + 1e-12), index, -1)
+    out = {}
+    dt = 1.0 / config.fps
+    for box in scene.boxes:
+        on_belt = scene.belt is not None and scene.support_of(box) is scene.belt
+        pose = _pose(box.position, box.yaw)
+        moved, attached, relative, velocity, flying = False, False, None, np.zeros(3), False
+        previous = pose.copy()
+        poses = np.empty((times.size, 4, 4))
+        for f, t in enumerate(times):
+            segment = run.segments[active[f]] if active[f] >= 0 else None
+            if segment is not None and box.name in segment.object_poses:
+                recorded = segment.object_poses[box.name]
+                position = np.array([np.interp(t, segment.t, recorded[:, j]) for j in range(3)])
+                k = min(int(np.searchsorted(segment.t, t, side="right")) - 1, segment.t.size - 1)
+                pose = np.eye(4)
+                pose[:3, :3] = _quat_matrix(recorded[max(k, 0), 3:])
+                pose[:3, 3] = position
+                moved, attached, flying = True, False, False
+            elif segment is not None and segment.held_object == box.name:
+                if not attached:
+                    relative = np.linalg.inv(hand[f]) @ pose
+                    attached = True
+                pose = hand[f] @ relative
+                moved, flying = True, False
+            else:
+                if attached:  # just released
+                    attached = False
+                    velocity = (pose[:3, 3] - previous[:3, 3]) / dt
+                    flying = np.linalg.norm(velocity) > config.throw_speed
+                if flying:
+                    velocity[2] -= GRAVITY * dt
+                    position = pose[:3, 3] + velocity * dt
+                    rest = _rest_height(scene, position[:2], box.size[2] / 2)
+                    if position[2] <= rest:
+                        position[2], flying = rest, False
+                    pose = pose.copy()
+                    pose[:3, 3] = position
+                elif not moved and on_belt:
+                    pose = _pose(scene.box_position_at(box.name, float(t)), box.yaw)
+            previous = poses[f - 1] if f > 0 else pose
+            poses[f] = pose
+        out[box.name] = poses
+    return out
+
+
+def replay_frames(run: RunData, scene, robot: RobotModel | None = None, config: ReplayConfig = ReplayConfig()):
+    """Times, link poses and box poses of a replay at ``config.fps``."""
+    run = as_rundata(run)
+    if not run.segments:
+        raise VizError("the run has no segments to replay")
+    robot = robot or load_robot(scene.robot.model)
+    series = run.concatenated()
+    times = np.arange(series["t"][0], series["t"][-1] + 1e-9, 1.0 / config.fps)
+    q = np.stack([np.interp(times, series["t"], series["q"][:, j]) for j in range(robot.nq)], 1)
+    links = link_poses(robot, scene, q)
+    from .kinematics import frame_pose
+
+    with torch.no_grad():
+        hand = _pose(scene.robot.position, scene.robot.yaw) @ frame_pose(robot, torch.from_numpy(q), "wsg_tcp").numpy()
+    return times, links, object_poses(run, scene, times, hand, config)
+
+
+def add_replay(vis, run, scene, robot: RobotModel | None = None, config: ReplayConfig = ReplayConfig()) -> int:
+    """Add the run's animation to a visualizer whose scene `build_scene` drew; returns the frame count."""
+    from meshcat.animation import Animation
+
+    times, links, boxes = replay_frames(run, scene, robot, config)
+    animation = Animation(default_framerate=config.fps)
+    root = vis["sydebo"]
+    belt = scene.belt
+    for f, t in enumerate(times):
+        with animation.at_frame(root, f) as frame:
+            for link, poses in links.items():
+                frame["robot"][link].set_transform(poses[f])
+            for name, poses in boxes.items():
+                frame["boxes"][name].set_transform(poses[f])
+            if belt is not None:
+                shift = (np.array(belt.velocity) * (t - times[0]))
+                along = np.linalg.norm(shift)
+                if along > 0:
+                    shift = shift / along * (along % config.belt_stripe_spacing)
+                frame["belt"]["stripes"].set_transform(_pose(shift))
+    vis.set_animation(animation, play=config.play, repetitions=1)
+    return times.size
+
+
+def write_replay_html(run_or_plan, scene, path: str | Path, config: ReplayConfig = ReplayConfig(),
+                      robot: RobotModel | None = None) -> Path:
+    """Write the standalone replay page of a run (a `RunData` or ``Plan``) in ``scene`` (a `Scene`
+    or a scene name/path) to ``path``. Needs no server; returns the path."""
+    from .scenes import Scene, load_scene
+
+    if scene is None:
+        raise VizError("write_replay_html needs the run's scene")
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    run = as_rundata(run_or_plan)
+    vis = offline_visualizer()
+    q0 = run.segments[0].q[0] if run.segments else None
+    build_scene(vis, scene, robot, q0, config)
+    add_replay(vis, run, scene, robot, config)
+    path = Path(path)
+    path.write_text(vis.window.static_html())
+    return path
+
+
+def write_scene_html(scene, path: str | Path, q=None, robot: RobotModel | None = None) -> Path:
+    """A standalone page of the scene alone (robot at ``q``)."""
+    from .scenes import Scene, load_scene
+
+    scene = scene if isinstance(scene, Scene) else load_scene(scene)
+    vis = offline_visualizer()
+    build_scene(vis, scene, robot, q)
+    path = Path(path)
+    path.write_text(vis.window.static_html())
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# Live viewer
+# ------------------------------------------------------------------------------------------------
+_SERVER = r"""
+import ctypes, os, signal, sys, threading, time
+parent = int(sys.argv[1])
+try:  # Linux: die with the parent at once
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+except Exception:
+    pass
+def watchdog():  # everywhere: notice the parent is gone within half a second
+    while True:
+        if os.getppid() != parent:
+            os._exit(0)
+        time.sleep(0.5)
+threading.Thread(target=watchdog, daemon=True).start()
+import tornado.web
+_listen = tornado.web.Application.listen
+def listen(self, port, address="127.0.0.1", **kwargs):
+    return _listen(self, port, address="127.0.0.1", **kwargs)
+tornado.web.Application.listen = listen
+from meshcat.servers.zmqserver import ZMQWebSocketBridge
+bridge = ZMQWebSocketBridge(host="127.0.0.1")
+print("zmq_url=" + bridge.zmq_url, flush=True)
+print("web_url=" + bridge.web_url, flush=True)
+sys.stderr = open(os.devnull, "w")
+bridge.run()
+"""
+
+
+class LiveViewer:
+    """A meshcat server on 127.0.0.1 that dies with this process; ``.vis`` is its `Visualizer`,
+    ``.url`` the page to open. Close it with ``close()`` or a ``with`` block."""
+
+    def __init__(self, timeout: float = 30.0):
+        import meshcat
+
+        self.process = subprocess.Popen([sys.executable, "-u", "-c", _SERVER, str(os.getpid())],
+                                        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+        urls = {}
+        # A blocking read, with a timer that kills a server that never answers.
+        timer = threading.Timer(timeout, self.process.kill)
+        timer.start()
+        try:
+            while len(urls) < 2:
+                line = self.process.stdout.readline().decode().strip()
+                if not line:
+                    break  # the server exited (or was killed by the timer)
+                if "=" in line:
+                    key, value = line.split("=", 1)
+                    urls[key] = value
+        finally:
+            timer.cancel()
+        if len(urls) < 2:
+            self.close()
+            raise RuntimeError("the meshcat server did not start")
+        self.zmq_url, self.url = urls["zmq_url"], urls["web_url"]
+        with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints the URL; a library must not
+            self.vis = meshcat.Visualizer(zmq_url=self.zmq_url)
+        atexit.register(self.close)
+
+    def show(self, scene, q=None, robot: RobotModel | None = None) -> None:
+        build_scene(self.vis, scene, robot, q)
+
+    def replay(self, run, scene, robot: RobotModel | None = None, config: ReplayConfig = ReplayConfig()) -> None:
+        run = as_rundata(run)
+        build_scene(self.vis, scene, robot, run.segments[0].q[0] if run.segments else None, config)
+        add_replay(self.vis, run, scene, robot, config)
+
+    def close(self) -> None:
+        process = getattr(self, "process", None)
+        if process is not None and process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        vis = getattr(self, "vis", None)
+        if vis is not None:
+            try:
+                vis.window.zmq_socket.close(linger=0)
+            except Exception:  # noqa: BLE001 - the socket may already be gone
+                pass
+            self.vis = None
+
+    def __enter__(self) -> "LiveViewer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,296 @@
+"""Run records: MCAP + parquet round trip, two independent MCAP readers, crashes, bad folders."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sydebo import records
+from sydebo.records import IncompleteRunWarning, RecordConfig, RunRecordError, RunWriter, load_run, load_rundata, write_run
+from sydebo.trajectory import RunData, Segment
+
+REPO = Path(__file__).resolve().parent.parent
+NO_HTML = RecordConfig(replay_html=False)
+
+
+def make_run(n_segments=3, seed=0) -> RunData:
+    """Random but well-formed segments: continuous, one holding a box with contact forces and residuals."""
+    rng = np.random.default_rng(seed)
+    segments, q0, t0 = [], np.zeros(7), 0.0
+    for i in range(n_segments):
+        n = 15 + 5 * i
+        t = t0 + np.cumsum(np.r_[0.0, rng.uniform(0.01, 0.05, n)])
+        q = np.vstack([q0, q0 + np.cumsum(rng.normal(scale=0.01, size=(n, 7)), 0)])
+        qd = rng.normal(size=(n + 1, 7)) / 3.0
+        if segments:
+            qd[0] = segments[-1].qd[-1]
+        held = i == 1
+        quat = rng.normal(size=(n + 1, 4))
+        pose = np.hstack([rng.normal(size=(n + 1, 3)), quat / np.linalg.norm(quat, axis=1, keepdims=True)])
+        segments.append(Segment(
+            action=["(move iiwa home box_0)", "(grasp iiwa box_0)", "(place iiwa box_0 table_1)"][i % 3],
+            t=t, q=q, qd=qd, tau=rng.normal(scale=20.0, size=(n, 7)),
+            lam=rng.normal(size=(n, 3)) if held else None,
+            gripper=np.full(n + 1, 0.02 if held else 0.1), held_object="box_0" if held else None,
+            object_poses={"box_0": pose} if held else {}, cost=float(rng.uniform(1, 10)) if i != 2 else float("nan"),
+            status="converged",
+            residuals={"q": np.geomspace(296.0, 1.2, 30), "dual:tau": np.geomspace(9053.0, 0.06, 30)} if held else {},
+            info={"iterations": 12 + i, "subtask": 0},
+        ))
+        q0, t0 = q[-1], t[-1]
+    return RunData(segments, scene="clutter", config={"planner": {"alpha": 1.5}, "seed": 7}, seed=7,
+                   metadata={"note": "test"}, search_events=[{"kind": "expand", "node": 0, "cost": 0.0},
+                                                             {"kind": "goal", "node": 5, "cost": 12.5}],
+                   timings={"search": 1.25, "refine": 0.5})
+
+
+@pytest.fixture(scope="module")
+def run_data():
+    return make_run()
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, run_data):
+    directory = tmp_path_factory.mktemp("run") / "clutter"
+    write_run(run_data, directory, record_config=NO_HTML)
+    return directory
+
+
+def test_round_trip_is_exact(run_dir, run_data):
+    record = load_run(run_dir, strict=False)
+    assert record.complete and record.problems == []
+    assert {"actions", "joints", "residuals", "gripper", "object_poses", "contact_forces", "search_events",
+            "timings", "summary"} <= set(record)
+    back = load_rundata(run_dir, strict=False)
+    assert back.actions == run_data.actions and back.scene == "clutter" and back.seed == 7
+    for a, b in zip(run_data.segments, back.segments, strict=True):
+        for name in ("t", "q", "qd", "tau", "gripper"):
+            assert np.max(np.abs(getattr(a, name) - getattr(b, name))) <= 1e-12, name
+        assert a.equals(b)  # exactly, every field
+    assert back.search_events == run_data.search_events and back.timings == run_data.timings
+    assert back.config == run_data.config and back.metadata == run_data.metadata
+    joints = record["joints"]
+    assert len(joints) == sum(s.t.size for s in run_data.segments)
+    assert list(joints.columns[:4]) == ["segment", "knot", "t", "q1"]
+    assert joints.groupby("segment")["tau1"].apply(lambda c: c.isna().sum()).tolist() == [1, 1, 1]
+    residuals = record["residuals"]
+    assert set(residuals["name"]) == {"q", "dual:tau"} and len(residuals) == 60
+    assert residuals[residuals["name"] == "q"]["value"].iloc[-1] == pytest.approx(1.2, rel=1e-12)
+
+
+def test_summary_tables(run_dir, run_data):
+    summary = pd.read_parquet(run_dir / "summary.parquet")
+    csv = pd.read_csv(run_dir / "summary.csv")
+    assert summary["action"].tolist() == run_data.actions
+    np.testing.assert_array_equal(summary["cost"].to_numpy(), [s.cost for s in run_data.segments])
+    np.testing.assert_array_equal(csv["max_abs_tau"].to_numpy(), [np.abs(s.tau).max() for s in run_data.segments])
+    assert summary.loc[1, "res_q"] == pytest.approx(1.2) and summary.loc[1, "admm_iterations"] == 30
+    pd.testing.assert_frame_equal(load_run(run_dir, strict=False)["summary"], summary)
+
+
+def test_provenance_metadata(run_dir):
+    meta = load_run(run_dir, strict=False).metadata
+    assert meta["sydebo.run"]["schema_version"] == str(records.SCHEMA_VERSION)
+    assert meta["sydebo.run"]["seed"] == "7" and meta["sydebo.run"]["scene"] == "clutter"
+    assert meta["config"] == {"planner": {"alpha": 1.5}, "seed": 7}
+    assert meta["versions"]["numpy"] == np.__version__ and meta["versions"]["mcap"] != "not installed"
+    revision = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    assert meta["git"]["revision"] == (revision or "unknown")
+    assert meta["sydebo.run_end"]["complete"] == "true"
+
+
+class JsonDecoderFactory:
+    """What the `mcap` package leaves to its users: a decoder for the ``json`` message encoding."""
+
+    def decoder_for(self, message_encoding, schema):
+        if message_encoding == "json" and schema is not None and schema.encoding == "jsonschema":
+            return lambda data: json.loads(data)
+        return None
+
+
+def test_mcap_package_reads_with_its_decoders(run_dir, run_data):
+    from mcap.decoder import DecoderFactory
+    from mcap.reader import make_reader
+
+    factory = type("Json", (DecoderFactory,), {"decoder_for": JsonDecoderFactory.decoder_for})()
+    with open(run_dir / "run.mcap", "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[factory])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.chunk_count >= len(run_data.segments)
+        assert {c.topic for c in summary.channels.values()} == set(records.TOPICS)
+        for schema in summary.schemas.values():
+            parsed = json.loads(schema.data)
+            assert schema.encoding == "jsonschema" and parsed["type"] == "object" and parsed["properties"]
+        joints = [m for _, _, _, m in reader.iter_decoded_messages(topics=["/plan/joints"], log_time_order=False)]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    expected = np.vstack([s.q for s in run_data.segments])
+    np.testing.assert_array_equal(np.array([m["q"] for m in joints]), expected)
+    # every joint message carries the fields its schema requires
+    required = json.loads(summary.schemas[next(c.schema_id for c in summary.channels.values()
+                                               if c.topic == "/plan/joints")].data)["required"]
+    assert all(set(required) <= set(m) for m in joints)
+    assert metadata["sydebo.run_end"]["complete"] == "true"
+
+
+def test_independent_reader_small_mcap(run_dir, run_data):
+    """small-mcap is a separate implementation of the format (it does not use the `mcap` package)."""
+    import small_mcap
+
+    with open(run_dir / "run.mcap", "rb") as stream:
+        decoded = list(small_mcap.read_message_decoded(stream, decoder_factories=[small_mcap.JSONDecoderFactory()]))
+    counts = Counter(m.channel.topic for m in decoded)
+    n_knots = sum(s.t.size for s in run_data.segments)
+    assert counts["/plan/actions"] == 3 and counts["/plan/joints"] == n_knots and counts["/plan/gripper"] == n_knots
+    assert counts["/plan/object_poses"] == run_data.segments[1].t.size
+    assert counts["/plan/contact_forces"] == run_data.segments[1].n_intervals
+    assert counts["/solver/residuals"] == 30 and counts["/search/events"] == 2 and counts["/timings"] == 2
+    taus = np.array([m.decoded_message["tau"] for m in decoded
+                     if m.channel.topic == "/plan/joints" and m.decoded_message["tau"] is not None])
+    np.testing.assert_array_equal(np.sort(taus.ravel()), np.sort(np.vstack([s.tau for s in run_data.segments]).ravel()))
+    with open(run_dir / "run.mcap", "rb") as stream:
+        summary = small_mcap.get_summary(stream)
+    assert summary.statistics.message_count == sum(counts.values())
+    assert any(m.channel.message_encoding == "json" and m.schema.encoding == "jsonschema" for m in decoded)
+
+
+CHILD = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    from test_records import make_run
+    from sydebo.records import RecordConfig, RunWriter
+    run = make_run(3)
+    writer = RunWriter({directory!r}, scene="clutter", config=run.config, seed=run.seed,
+                       record_config=RecordConfig(flush_interval=0.05, replay_html=False))
+    writer.add_segment(run.segments[0])
+    writer.add_segment(run.segments[1])
+    print("READY", flush=True)
+    i = 0
+    while True:  # keep streaming search events until killed
+        writer.add_event("expand", node=i, cost=float(i))
+        i += 1
+        time.sleep(0.001)
+""")
+
+
+def test_killed_run_reads_back_incomplete(tmp_path):
+    directory = tmp_path / "killed"
+    code = CHILD.format(tests=str(Path(__file__).parent), directory=str(directory))
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, cwd=REPO)
+    try:
+        assert child.stdout.readline().strip() == b"READY"
+        time.sleep(0.4)
+    finally:
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=30)
+    assert child.returncode == -signal.SIGKILL
+    with pytest.warns(IncompleteRunWarning, match="incomplete"):
+        record = load_run(directory)
+    assert not record.complete
+    assert any("footer" in p for p in record.problems) and any("did not finish" in p for p in record.problems)
+    assert record["actions"]["segment"].tolist() == [0, 1]
+    assert len(record["search_events"]) > 10  # events flushed while it ran
+    back = load_rundata(directory)
+    expected = make_run(3)
+    assert len(back.segments) == 2 and all(a.equals(b) for a, b in zip(expected.segments, back.segments))
+    assert len(record["summary"]) == 2  # rebuilt from the MCAP: the run never wrote its tables
+
+
+def test_truncated_files_read_up_to_the_cut(tmp_path, run_dir):
+    data = (run_dir / "run.mcap").read_bytes()
+    seen = []
+    for fraction in (0.02, 0.2, 0.45, 0.7, 0.9, 0.99):
+        directory = tmp_path / f"cut{fraction}"
+        directory.mkdir()
+        (directory / "run.mcap").write_bytes(data[: int(len(data) * fraction)])
+        with pytest.warns(IncompleteRunWarning):
+            record = load_run(directory)
+        assert not record.complete
+        seen.append(len(load_rundata(directory).segments))
+    assert seen == sorted(seen) and seen[-1] == 3 and seen[0] == 0
+
+
+def test_exception_inside_writer_marks_run_incomplete(tmp_path, run_data):
+    directory = tmp_path / "failed"
+    with pytest.raises(RuntimeError, match="solver blew up"):
+        with RunWriter(directory, scene="clutter", record_config=NO_HTML) as writer:
+            writer.add_segment(run_data.segments[0])
+            raise RuntimeError("solver blew up")
+    with pytest.warns(IncompleteRunWarning, match="solver blew up"):
+        record = load_run(directory)
+    assert not record.complete and len(record["actions"]) == 1
+    assert record.metadata["sydebo.run_end"]["error"] == "RuntimeError: solver blew up"
+    with pytest.raises(RunRecordError, match="closed"):
+        writer.add_event("late")
+
+
+def test_bad_folders_give_clear_errors(tmp_path, run_dir, run_data):
+    with pytest.raises(RunRecordError, match="does not exist"):
+        load_run(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RunRecordError, match="has no run.mcap"):
+        load_run(tmp_path / "empty")
+    with pytest.raises(RunRecordError, match="is missing replay.html"):
+        load_run(run_dir)  # written without its replay page
+    import shutil
+
+    shutil.copytree(run_dir, tmp_path / "copy")
+    (tmp_path / "copy" / "summary.parquet").unlink()
+    with pytest.raises(RunRecordError, match="is missing summary.parquet, replay.html"):
+        load_run(tmp_path / "copy")
+    (tmp_path / "garbage").mkdir()
+    (tmp_path / "garbage" / "run.mcap").write_bytes(b"this is not an mcap file at all")
+    with pytest.raises(RunRecordError, match="not a readable MCAP"):
+        load_run(tmp_path / "garbage")
+    with pytest.raises(RunRecordError, match="not empty"):
+        RunWriter(run_dir)
+
+
+def test_foreign_mcap_and_other_schema_version(tmp_path, run_data, monkeypatch):
+    from mcap.writer import Writer
+
+    (tmp_path / "foreign").mkdir()
+    with open(tmp_path / "foreign" / "run.mcap", "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        writer.finish()
+    with pytest.raises(RunRecordError, match="not a sydebo run record"):
+        load_run(tmp_path / "foreign")
+
+    monkeypatch.setattr(records, "SCHEMA_VERSION", 99)
+    write_run(run_data, tmp_path / "future", record_config=NO_HTML)
+    monkeypatch.undo()
+    with pytest.raises(RunRecordError, match="schema version 99; this sydebo reads version 1"):
+        load_run(tmp_path / "future")
+
+
+def test_tables_of_another_version_are_refused(tmp_path, run_dir):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    summary = pd.read_parquet(copy / "summary.parquet")
+    summary.attrs["schema_version"] = 2
+    summary.to_parquet(copy / "summary.parquet")
+    with pytest.raises(RunRecordError, match="summary.parquet has run-record schema version 2"):
+        load_run(copy, strict=False)
+
+
+def test_complete_run_folder_with_replay_page(tmp_path, run_data):
+    """write_run writes the three files every run folder holds; load_run then reads it strictly."""
+    from sydebo.scenes import load_scene, scene_to_dict
+
+    run = RunData(run_data.segments, scene="clutter", scene_data=scene_to_dict(load_scene("clutter")), seed=1)
+    directory = write_run(run, tmp_path / "full")
+    assert {"run.mcap", "summary.parquet", "summary.csv", "replay.html"} <= {p.name for p in directory.iterdir()}
+    record = load_run(directory)
+    assert record.complete and record.metadata["scene"]["name"] == "clutter"
+    assert "MeshCat.Viewer" in (directory / "replay.html").read_text()

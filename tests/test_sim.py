@@ -1,0 +1,178 @@
+"""MuJoCo tracking: the plant agrees with the planning model; PD + feed-forward follows a plan."""
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from sydebo import records, sim  # noqa: E402
+from sydebo.dynamics import forward_dynamics, rk4_step, rnea  # noqa: E402
+from sydebo.kinematics import frame_pose  # noqa: E402
+from sydebo.scenes import load_scene, scene_from_dict  # noqa: E402
+from sydebo.trajectory import RunData, Segment  # noqa: E402
+
+Q_HOME = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])
+Q_GOAL = np.array([0.8, 0.6, -0.4, -0.8, 0.5, 1.2, 0.6])
+
+
+def quintic(q0, q1, duration, t):
+    s = np.clip(t / duration, 0, 1)[:, None]
+    p = 10 * s**3 - 15 * s**4 + 6 * s**5
+    dp = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+    ddp = (60 * s - 180 * s**2 + 120 * s**3) / duration**2
+    return q0 + (q1 - q0) * p, (q1 - q0) * dp, (q1 - q0) * ddp
+
+
+def planned_segment(robot, q0, q1, duration, t0=0.0, dt=0.01, action="(move iiwa a b)", qd0=None, **kwargs):
+    """What a trajectory optimiser returns: torques from inverse dynamics of a quintic (held over each
+    interval) and the states they produce on the planning model (RK4), so the segment is
+    dynamically consistent."""
+    t = np.arange(0.0, duration + dt / 2, dt)
+    q, qd, qdd = quintic(q0, q1, duration, t)
+    tau = rnea(robot, torch.from_numpy(q), torch.from_numpy(qd), torch.from_numpy(qdd)).numpy()
+    tau = 0.5 * (tau[:-1] + tau[1:])
+    x = torch.from_numpy(np.r_[q0, np.zeros(7) if qd0 is None else qd0])[None]
+    states = [x]
+    for k in range(len(t) - 1):
+        x = rk4_step(robot, x, torch.from_numpy(tau[k])[None], dt)
+        states.append(x)
+    states = torch.cat(states).numpy()
+    return Segment(action, t0 + t, states[:, :7], states[:, 7:], tau, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def smooth_run(robot):
+    return RunData([planned_segment(robot, Q_HOME, Q_GOAL, 2.0)])
+
+
+def test_free_dynamics_match_planning_model(robot, random_states):
+    q, qd, _, tau = random_states
+    plant = sim.build_model(None, sim.SimConfig(contacts=False))
+    mujoco_acc = sim.free_acceleration(plant, q.numpy(), qd.numpy(), tau.numpy())
+    ours = forward_dynamics(robot, q, qd, tau).numpy()
+    relative = np.linalg.norm(mujoco_acc - ours, axis=1) / np.linalg.norm(ours, axis=1)
+    assert relative.max() <= 1e-6, relative.max()
+
+
+def test_urdf_damping_is_the_only_difference(robot, random_states):
+    q, qd, _, tau = (x[:32] for x in random_states)
+    damped = sim.build_model(None, sim.SimConfig(contacts=False, joint_damping="urdf"))
+    mujoco_acc = sim.free_acceleration(damped, q.numpy(), qd.numpy(), tau.numpy())
+    undamped = forward_dynamics(robot, q, qd, tau).numpy()
+    assert np.abs(mujoco_acc - undamped).max() > 1e-2  # the damping is really there ...
+    with_damping = forward_dynamics(robot, q, qd, tau - robot.damping * qd).numpy()
+    relative = np.linalg.norm(mujoco_acc - with_damping, axis=1) / np.linalg.norm(with_damping, axis=1)
+    assert relative.max() <= 1e-6  # ... and it is exactly the URDF's 0.5 N m s/rad
+
+
+def test_fingertip_sites_match_planning_kinematics(robot):
+    import mujoco
+
+    scene = load_scene("clutter")
+    plant = sim.build_model(scene)
+    data = mujoco.MjData(plant.model)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(-1.5, 1.5, 7)
+        data.qpos[plant.qpos] = q
+        mujoco.mj_kinematics(plant.model, data)
+        for site, name in zip(plant.fingertip_sites, sim.FINGERTIPS):
+            ours = frame_pose(robot, torch.from_numpy(q), name)[:3, 3].numpy()
+            world = sim._world_from_base(plant, ours[None])[0]
+            np.testing.assert_allclose(data.site_xpos[site], world, atol=1e-9)
+    assert np.allclose(world[:2], scene.robot.position[:2], atol=1.0)  # placed at the scene's base
+
+
+def test_tracking_with_and_without_feedforward(smooth_run):
+    with_ff = sim.track(smooth_run, feedforward=True)
+    pd_only = sim.track(smooth_run, feedforward=False)
+    assert with_ff.t.size == 2001 and with_ff.q.shape == (2001, 7)
+    assert with_ff.fingertip_error_mean <= 2e-4 and with_ff.fingertip_error_max <= 5e-4
+    assert pd_only.fingertip_error_mean > 10 * with_ff.fingertip_error_mean  # feed-forward matters
+    assert pd_only.fingertip_error_max <= 0.05  # PD alone still follows, loosely
+    assert with_ff.followed and with_ff.segments.loc[0, "saturated_fraction"] == 0.0
+    table = with_ff.segments
+    assert list(table["action"]) == ["(move iiwa a b)"]
+    assert table.loc[0, "fingertip_error_max"] == pytest.approx(with_ff.fingertip_error_max)
+    spline = sim.track(smooth_run, config=sim.SimConfig(reference_acceleration="spline"))
+    assert spline.fingertip_error_mean <= 5e-4
+
+
+def test_damped_plant_with_compensation_tracks_too(smooth_run):
+    report = sim.track(smooth_run, config=sim.SimConfig(joint_damping="urdf"))
+    assert report.fingertip_error_mean <= 2e-4
+
+
+def test_over_torque_segment_is_reported(robot, smooth_run):
+    first = smooth_run.segments[0]
+    fast = planned_segment(robot, first.q[-1], Q_HOME, 0.15, t0=first.t_end, dt=0.005,
+                           action="(move iiwa b a)", qd0=first.qd[-1])
+    run = RunData([first, fast])
+    run.check_continuity()
+    report = sim.track(run)
+    table = report.segments.set_index("segment")
+    assert bool(table.loc[0, "followed"]) and table.loc[0, "saturated_fraction"] == 0.0
+    assert not table.loc[1, "followed"]
+    assert table.loc[1, "max_torque_ratio"] > 1.0 and table.loc[1, "saturated_fraction"] > 0.0
+    assert "torque over the limit" in table.loc[1, "reason"]
+    assert np.all(np.abs(report.tau) <= robot.effort_limit.numpy() + 1e-9)  # clipped at the limits
+
+
+def small_scene(box_xyz=(0.0, -0.9, 0.821)):
+    """The robot on its table and one box on a small table of its own (its top under the box)."""
+    x, y, z = box_xyz
+    return scene_from_dict({
+        "name": "one_box", "robot": {"name": "iiwa", "model": "iiwa7", "position": [0.0, 0.0, 0.7645], "yaw": 0.0, "reach": 0.8},
+        "tables": [{"name": "robot_table", "role": "robot", "centre": [0.0, 0.0], "size": [0.3, 0.3], "top_z": 0.736},
+                   {"name": "table_0", "role": "init", "centre": [x, y], "size": [0.08, 0.08], "top_z": z - 0.085}],
+        "boxes": [{"name": "box_0", "colour": "red", "size": [0.06, 0.06, 0.17], "position": [x, y, z]}],
+        "sorting": {"red": ["table_0"], "black": []},
+    })
+
+
+def test_held_box_moves_with_the_hand_and_is_released(robot, smooth_run):
+    lift = planned_segment(robot, Q_HOME, Q_HOME + np.array([0.8, -0.3, 0, 0, 0, 0, 0]), 1.5,
+                           action="(lift iiwa box_0)", held_object="box_0")
+    tcp = frame_pose(robot, torch.from_numpy(lift.q), "wsg_tcp")[:, :3, 3].numpy()
+    assert np.all(np.diff(tcp[:, 2]) >= 0)  # the hand only rises: the box leaves its table at once
+    scene = small_scene(tuple(tcp[0] + [0.0, 0.0, 0.7645]))  # the box between the fingers at the start
+    report = sim.track(RunData([lift]), scene=scene)
+    box = report.box_positions["box_0"]
+    hand = report.fingertip.mean(axis=1)
+    assert np.linalg.norm(box[-1] - box[0]) > 0.3  # the box travelled with the hand
+    distance = np.linalg.norm(box - hand, axis=1)
+    assert distance[0] <= 1e-6 and distance.max() <= 1e-3  # rigidly attached
+    # without the grasp, the same motion leaves a box out of its way where it was
+    free = Segment(lift.action, lift.t, lift.q, lift.qd, lift.tau)
+    away = small_scene()
+    unloaded = sim.track(RunData([free]), scene=away)
+    np.testing.assert_allclose(unloaded.box_positions["box_0"][-1], away.boxes[0].position, atol=2e-3)
+    # the box's weight is in neither the plan's torques nor the controller's model: the hand sags
+    assert unloaded.fingertip_error_max <= 5e-4 < report.fingertip_error_mean <= 0.02
+
+
+def test_bad_input(smooth_run):
+    with pytest.raises(sim.SimError, match="no segments"):
+        sim.track(RunData([]))
+    with pytest.raises(sim.SimError, match="joint_damping"):
+        sim.SimConfig(joint_damping="some")
+    with pytest.raises(sim.SimError, match="integrator"):
+        sim.SimConfig(integrator="leapfrog")
+    seg = smooth_run.segments[0]
+    ghost = Segment(seg.action, seg.t, seg.q, seg.qd, seg.tau, held_object="box_99")
+    with pytest.raises(sim.SimError, match="box_99"):
+        sim.track(RunData([ghost]), scene=small_scene())
+    with pytest.raises(sim.SimError, match="torque_limits"):
+        sim.build_model(None, sim.SimConfig(torque_limits=[1.0, 2.0]))
+
+
+def test_track_run_adds_results_to_the_folder(tmp_path, smooth_run):
+    directory = tmp_path / "run"
+    records.write_run(smooth_run, directory, record_config=records.RecordConfig(replay_html=False))
+    reports = sim.track_run(directory)
+    assert reports[True].fingertip_error_mean < reports[False].fingertip_error_mean
+    table = records.load_run(directory, strict=False)["tracking"]
+    assert sorted(table["feedforward"].tolist()) == [False, True]
+    assert table.set_index("feedforward").loc[True, "fingertip_error_mean_run"] == pytest.approx(
+        reports[True].fingertip_error_mean)

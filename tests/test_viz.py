@@ -1,0 +1,209 @@
+"""Viewer: the replay page renders the scene in headless Chromium; replay rules; the live server."""
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sydebo import viz
+from sydebo.kinematics import frame_pose
+from sydebo.robot import load_robot
+from sydebo.scenes import load_scene
+from sydebo.trajectory import RunData, Segment
+
+REPO = Path(__file__).resolve().parent.parent
+Q0 = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])
+Q1 = np.array([0.8, 0.0, 0.0, -1.2, 0.0, 1.0, 0.0])
+
+
+def moving_segment(q0, q1, t0, duration, action="(move iiwa a b)", n=40, **kwargs):
+    t = t0 + np.linspace(0.0, duration, n + 1)
+    s = np.linspace(0.0, 1.0, n + 1)[:, None]
+    blend = 3 * s**2 - 2 * s**3
+    q = q0 + (q1 - q0) * blend
+    qd = (q1 - q0) * (6 * s - 6 * s**2) / duration
+    return Segment(action, t, q, qd, np.zeros((n, 7)), **kwargs)
+
+
+def chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def screenshot(page: Path, out: Path, size=(1000, 700)) -> np.ndarray:
+    from PIL import Image
+
+    browser = chromium()
+    if browser is None:
+        pytest.skip("no Chromium: install it with `apt-get install -y chromium` to run the browser test")
+    profile = tempfile.mkdtemp(prefix="sydebo-chromium-")
+    try:
+        result = subprocess.run(
+            [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={profile}", "--enable-unsafe-swiftshader", "--use-gl=angle", "--use-angle=swiftshader",
+             "--virtual-time-budget=8000", f"--screenshot={out}", f"--window-size={size[0]},{size[1]}",
+             page.resolve().as_uri()], capture_output=True, timeout=120)
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+    if result.returncode != 0 or not out.is_file():
+        pytest.skip(f"Chromium could not render headless (exit {result.returncode}): {result.stderr[-300:]!r}")
+    return np.asarray(Image.open(out).convert("RGB")).astype(int)
+
+
+def colour_pixels(image: np.ndarray) -> dict[str, int]:
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    return {
+        "orange": int(((r > 150) & (g > 40) & (g < 0.75 * r) & (b < 0.35 * r)).sum()),  # the KUKA links
+        "red": int(((r > 120) & (g < 0.3 * r) & (b < 0.3 * r)).sum()),  # the red boxes
+        "brown": int(((r > 90) & (g > 0.55 * r) & (g < 0.85 * r) & (b > 0.3 * r) & (b < 0.6 * r)).sum()),  # tables
+    }
+
+
+def test_replay_html_renders_the_scene(tmp_path):
+    scene = load_scene("clutter")
+    run = RunData([moving_segment(Q0, Q1, 0.0, 2.0)], scene="clutter")
+    page = viz.write_replay_html(run, scene, tmp_path / "replay.html", viz.ReplayConfig(play=False))
+    html = page.read_text()
+    assert "MeshCat.Viewer" in html and "http://" not in html.split("<script>")[0]
+    image = screenshot(page, tmp_path / "replay.png")
+    counts = colour_pixels(image)
+    # negative control: the same viewer with nothing in it shows only the background
+    empty = viz.OfflineWindow()
+    (tmp_path / "empty.html").write_text(empty.static_html())
+    background = colour_pixels(screenshot(tmp_path / "empty.html", tmp_path / "empty.png"))
+    assert max(background.values()) < 100, background  # (the grid and the controls' text)
+    assert counts["orange"] > 500 and counts["red"] > 50 and counts["brown"] > 5000, counts
+
+
+def test_conveyor_scene_page(tmp_path):
+    scene = load_scene("conveyor")
+    page = viz.write_scene_html(scene, tmp_path / "scene.html", q=Q0)
+    counts = colour_pixels(screenshot(page, tmp_path / "scene.png"))
+    assert counts["orange"] > 500 and counts["red"] > 20, counts
+
+
+def test_held_box_follows_the_hand_and_a_throw_flies(robot):
+    scene = load_scene("clutter")
+    box = scene.box("box_0")
+    # hold box_0 while moving fast, then let go: it flies and lands on something
+    hold = moving_segment(Q0, Q1, 0.0, 0.6, action="(throw iiwa box_0)", held_object="box_0")
+    after = moving_segment(Q1, Q1, 0.6, 1.5, action="(move iiwa b b)")
+    after.qd[:] = 0.0
+    run = RunData([hold, after])
+    times, links, boxes = viz.replay_frames(run, scene, robot, viz.ReplayConfig(fps=50))
+    poses = boxes["box_0"]
+    with torch.no_grad():
+        q = np.stack([np.interp(times, run.concatenated()["t"], run.concatenated()["q"][:, j]) for j in range(7)], 1)
+        hand = viz._pose(scene.robot.position) @ frame_pose(robot, torch.from_numpy(q), "wsg_tcp").numpy()
+    held = times < 0.6 - 1e-9
+    relative = np.linalg.inv(hand[held]) @ poses[held]
+    np.testing.assert_allclose(relative, np.broadcast_to(relative[0], relative.shape), atol=1e-9)  # rigid
+    assert np.linalg.norm(poses[held][-1, :3, 3] - box.position) > 0.1
+    flight = poses[~held, :3, 3]
+    assert flight[0, 2] > flight[-1, 2]  # falls
+    rest = viz._rest_height(scene, flight[-1, :2], box.size[2] / 2)
+    assert flight[-1, 2] == pytest.approx(rest)  # and lands
+    other = boxes["box_1"]
+    np.testing.assert_array_equal(other[:, :3, 3], np.broadcast_to(scene.box("box_1").position, (times.size, 3)))
+    assert set(links) >= {"iiwa_link_1", "iiwa_link_7", "wsg_50_base"}
+
+
+def test_belt_boxes_move_and_recorded_poses_are_followed(robot):
+    scene = load_scene("conveyor")
+    pose = np.tile([0.5, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0], (41, 1))
+    pose[:, 2] = np.linspace(1.0, 1.2, 41)
+    run = RunData([moving_segment(Q0, Q1, 0.0, 2.0, object_poses={"box_3": pose})])
+    times, _, boxes = viz.replay_frames(run, scene, robot, viz.ReplayConfig(fps=10))
+    start = np.array(scene.box("box_0").position)
+    velocity = np.array(scene.belt.velocity)
+    np.testing.assert_allclose(boxes["box_0"][:, :3, 3], start + times[:, None] * velocity, atol=1e-12)
+    np.testing.assert_allclose(boxes["box_3"][:, 2, 3], np.interp(times, run.segments[0].t, pose[:, 2]), atol=1e-12)
+
+
+def test_bad_input(robot):
+    scene = load_scene("clutter")
+    with pytest.raises(viz.VizError, match="box_99"):
+        viz.replay_frames(RunData([moving_segment(Q0, Q1, 0, 1, held_object="box_99")]), scene, robot)
+    with pytest.raises(viz.VizError, match="no segments"):
+        viz.replay_frames(RunData([]), scene, robot)
+    with pytest.raises(viz.VizError, match="needs the run's scene"):
+        viz.write_replay_html(RunData([]), None, "/tmp/never.html")
+
+
+def listening_addresses(pid: int) -> set[tuple[str, int]]:
+    """(address, port) of the TCP sockets a process listens on, from /proc (Linux)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # LISTEN
+                address, port = fields[1].split(":")
+                found.add((address, int(port, 16)))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
+def test_live_viewer_binds_localhost_and_shuts_down():
+    with viz.LiveViewer() as viewer:
+        pid = viewer.process.pid
+        addresses = listening_addresses(pid)
+        assert addresses, "the server listens on nothing"
+        loopback = {"0100007F", "00000000000000000000000001000000"}
+        assert all(address in loopback for address, _ in addresses), addresses
+        assert viewer.url.startswith("http://127.0.0.1:")
+        page = urllib.request.urlopen(viewer.url, timeout=10).read()
+        assert b"meshcat" in page.lower()
+        viewer.show(load_scene("clutter"), q=Q0)  # the server takes the scene's commands
+    assert viewer.process.poll() is not None  # closed with the block
+
+
+CHILD = textwrap.dedent("""
+    import sys, time
+    from sydebo.viz import LiveViewer
+    viewer = LiveViewer()
+    print(viewer.process.pid, flush=True)
+    time.sleep(600)
+""")
+
+
+@pytest.mark.skipif(not Path("/proc").exists(), reason="needs Linux /proc")
+def test_live_server_dies_with_a_killed_parent():
+    parent = subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE, cwd=REPO)
+    server = None
+    try:
+        server = int(parent.stdout.readline())
+        assert Path(f"/proc/{server}").exists()
+    finally:
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        if not Path(f"/proc/{server}").exists() or "Z" in Path(f"/proc/{server}/stat").read_text().split()[2]:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(server, signal.SIGKILL)
+        pytest.fail("the meshcat server outlived its killed parent")
