@@ -169,6 +169,9 @@ def mass_matrix(robot: RobotModel, q) -> torch.Tensor:
     return _rows(_dense(entries, q[0]), batch, robot.nq, robot.nq)
 
 
+LAPACK_MAX_BATCH = 1024  # states; below it LAPACK's per-matrix Cholesky beats the vectorised one
+
+
 def _cholesky(entries) -> list[list[torch.Tensor]]:
     """Lower Cholesky factor of a batch of small SPD matrices given entry-wise ([M] tensors)."""
     n = len(entries)
@@ -191,7 +194,7 @@ def _cholesky(entries) -> list[list[torch.Tensor]]:
 
 
 def _cholesky_solve(factor, rhs: torch.Tensor) -> torch.Tensor:
-    """Solve L L^T X = rhs, rhs [n, ..., M] (rows); returns [n, ..., M]."""
+    """Solve L L^T X = rhs for an entry-wise factor, rhs [n, ..., M] (rows); returns [n, ..., M]."""
     n = len(factor)
     forward: list[torch.Tensor] = []
     for i in range(n):
@@ -208,13 +211,35 @@ def _cholesky_solve(factor, rhs: torch.Tensor) -> torch.Tensor:
     return torch.stack(solution)
 
 
+class _SPDFactor:
+    """Cholesky factor of the batch of mass matrices, in the form that is faster for the batch size:
+    LAPACK on [M, n, n] for small batches (fewer, larger calls), vectorised entry-wise otherwise."""
+
+    def __init__(self, entries):
+        batch = entries[0][0].shape[0]
+        self.lapack = batch <= LAPACK_MAX_BATCH
+        if self.lapack:
+            dense = _dense(entries, entries[0][0]).permute(2, 0, 1)
+            self.factor = torch.linalg.cholesky(dense)
+        else:
+            self.factor = _cholesky(entries)
+
+    def solve(self, rhs: torch.Tensor) -> torch.Tensor:
+        """M^-1 rhs for rhs [n, M] or [n, k, M] (batch-last), same shape out."""
+        if not self.lapack:
+            return _cholesky_solve(self.factor, rhs)
+        columns = rhs[:, None] if rhs.ndim == 2 else rhs  # [n, k, M]
+        solved = torch.cholesky_solve(columns.permute(2, 0, 1), self.factor).permute(1, 2, 0)
+        return solved[:, 0] if rhs.ndim == 2 else solved
+
+
 def _forward_dynamics(k, q, qd, tau):
     """qdd [n, M] and the Cholesky factor of M(q)."""
     cos, sin = torch.cos(q), torch.sin(q)
     _, forces, _ = _forward_pass(k, cos, sin, qd, torch.zeros_like(q))
     bias = _backward_pass(k, cos, sin, forces)[0]
-    factor = _cholesky(_mass_matrix(k, cos, sin))
-    return _cholesky_solve(factor, tau - bias), factor
+    factor = _SPDFactor(_mass_matrix(k, cos, sin))
+    return factor.solve(tau - bias), factor
 
 
 def forward_dynamics(robot: RobotModel, q, qd, tau) -> torch.Tensor:
@@ -293,7 +318,7 @@ def _forward_dynamics_partials(k, q, qd, tau):
     qdd, factor = _forward_dynamics(k, q, qd, tau)
     d_q, d_qd = _rnea_partials(k, q, qd, qdd)
     eye = torch.eye(n, dtype=q.dtype, device=q.device)[..., None].expand(n, n, q.shape[1])
-    solved = _cholesky_solve(factor, torch.cat((-d_q, -d_qd, eye), 1))
+    solved = factor.solve(torch.cat((-d_q, -d_qd, eye), 1))
     return qdd, solved[:, :n], solved[:, n : 2 * n], solved[:, 2 * n :]
 
 

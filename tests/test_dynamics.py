@@ -236,3 +236,16 @@ def test_bad_inputs_name_the_expected_shape(robot):
         dynamics.rk4_step(robot, x, u, torch.full((3,), 0.01, dtype=torch.float64))
     with pytest.raises(ValueError, match="stages must be"):
         dynamics.rk4_jacobians(robot, x, u, 0.01, stages="midpoint")
+
+
+def test_small_and_large_batch_code_paths_agree(robot, random_states, monkeypatch):
+    """Small batches factor M(q) with LAPACK and stack the RK4 stages into one derivative call; large
+    ones factor entry-wise and take the stages one by one. Both must give the same answer."""
+    q, qd, _, tau = random_states
+    x = torch.cat([q, qd], -1)
+    lapack = dynamics.forward_dynamics_derivatives(robot, q, qd, tau), dynamics.rk4_jacobians(robot, x, tau, 0.01)
+    monkeypatch.setattr(dynamics, "LAPACK_MAX_BATCH", 0)
+    monkeypatch.setattr(dynamics, "STACKED_STAGES_MAX_BATCH", 0)
+    vectorised = dynamics.forward_dynamics_derivatives(robot, q, qd, tau), dynamics.rk4_jacobians(robot, x, tau, 0.01)
+    for a, b in zip(torch.utils._pytree.tree_leaves(lapack), torch.utils._pytree.tree_leaves(vectorised)):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
