@@ -9,8 +9,9 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 
 * ``rnea`` -- recursive Newton-Euler inverse dynamics;
 * ``mass_matrix`` -- composite rigid-body algorithm;
-* ``forward_dynamics`` -- ``qdd = M^-1 (tau - b)`` by a Cholesky factorisation written as vector
-  operations over the batch (LAPACK's per-matrix call costs more than the whole solve at n = 7);
+* ``forward_dynamics`` -- ``qdd = M^-1 (tau - b)`` by a Cholesky factorisation: LAPACK's for small
+  batches, written as vector operations over the batch for large ones (where LAPACK's per-matrix
+  calls cost more than the whole vectorised solve at n = 7);
 * ``forward_dynamics_derivatives`` -- analytic partial derivatives: RNEA differentiated in forward
   mode along all 2n directions of (q, qd) at once (the tangent recursion of Carpentier & Mansard,
   "Analytical derivatives of rigid body dynamics algorithms", RSS 2018, in body coordinates), then
@@ -71,7 +72,8 @@ def _rows(columns: torch.Tensor, batch: torch.Size, *trailing: int) -> torch.Ten
 
 
 def _forward_pass(k, cos, sin, qd, qdd):
-    """RNEA's forward sweep: body velocities v_i, forces f_i, and X_i a_parent (the transported acceleration)."""
+    """RNEA's forward sweep: body velocities v_i, forces f_i, and X_i a_parent (the transported
+    acceleration). ``qdd=None`` means zero joint accelerations (the bias forces)."""
     velocities, forces, transported = [], [], []
     accelerations = []
     for i, parent in enumerate(k.parents):
@@ -83,7 +85,9 @@ def _forward_pass(k, cos, sin, qd, qdd):
             xa = joint_transform(k.motion[i], accelerations[parent], c, s)
             v = joint_transform(k.motion[i], velocities[parent], c, s) + k.unit_z * qd[i]
         # a_i = X a_p + S qdd_i + v_i x S qd_i, and v x S = -(S x v)
-        a = xa + k.unit_z * qdd[i] - (k.z_cross @ v) * qd[i]
+        a = xa - (k.z_cross @ v) * qd[i]
+        if qdd is not None:
+            a = a + k.unit_z * qdd[i]
         inertia = k.inertia[i]
         velocities.append(v)
         accelerations.append(a)
@@ -236,7 +240,7 @@ class _SPDFactor:
 def _forward_dynamics(k, q, qd, tau):
     """qdd [n, M] and the Cholesky factor of M(q)."""
     cos, sin = torch.cos(q), torch.sin(q)
-    _, forces, _ = _forward_pass(k, cos, sin, qd, torch.zeros_like(q))
+    _, forces, _ = _forward_pass(k, cos, sin, qd, None)
     bias = _backward_pass(k, cos, sin, forces)[0]
     factor = _SPDFactor(_mass_matrix(k, cos, sin))
     return factor.solve(tau - bias), factor
