@@ -13,6 +13,9 @@ sydebo with the paper's (reg0 = 1, ``--reg-init`` to change it).
     (target >= 1, aim 3).
 (c) scaling: sydebo wall time for N in {100, 200, 400} x B in {1, 8, 64, 256}, up to
     ``--scaling-max-knots`` knots in one batch (B * N), with Crocoddyl's sequential time alongside.
+(d) contact modes (``--contact-batches``, ``--only-contact`` skips a-c): hold, push and throw
+    segments (N = 50, dt = 0.02, stage-1 DDP, perturbed starts), time per segment, iterations and the
+    linearisation's share, for B = 1 and 8.
 Every ratio is measured in this run: each time is the fastest of repeats that alternate between the
 two solvers (the machine may be shared), Crocoddyl's problems are built outside the timing. Costs
 are compared under the same J (sydebo's knot-sampled one).
@@ -94,6 +97,8 @@ def main():
     parser.add_argument("--scaling-max-knots", type=int, default=26000)
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])
     parser.add_argument("--horizons", type=int, nargs="+", default=[100, 200, 400])
+    parser.add_argument("--contact-batches", type=int, nargs="*", default=[1, 8])
+    parser.add_argument("--only-contact", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     robot = load_robot("iiwa7")
@@ -102,7 +107,50 @@ def main():
     options = DDPOptions(reg_init=args.reg_init)
     device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else f"CPU, {args.threads} torch thread(s)"
     print(f"# bench_to: {device_name}; torch {torch.__version__}; reg_init {args.reg_init}")
+    if not args.only_contact:
+        free_motion(robot, args, options)
+    if args.contact_batches:
+        contact_modes(robot, args.contact_batches, options)
 
+
+def contact_segments(robot, mode: str, B: int):
+    """A batch of B contact segments (N = 50, dt = 0.02) from start poses perturbed by a seeded generator."""
+    from sydebo.contact import push_problem, throw_problem, hold_problem
+    from sydebo.kinematics import frame_pose
+
+    generator = torch.Generator().manual_seed(B)
+    zeros = torch.zeros(B, 7, dtype=torch.float64)
+    if mode == "hold":
+        q0 = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0], dtype=torch.float64) + 0.1 * torch.rand(B, 7, generator=generator, dtype=torch.float64)
+        q1 = q0 + torch.tensor([0.4, 0.2, 0.0, 0.2, 0.0, -0.2, 0.3], dtype=torch.float64)
+        return hold_problem(robot, torch.cat((q0, zeros), -1), torch.cat((q1, zeros), -1), 50, 0.02, grasp_position=[0, 0, 0.02])
+    if mode == "push":
+        q0 = torch.tensor([0.0, 0.7, 0.0, -1.3, 0.0, -0.6, 0.0], dtype=torch.float64) + 0.05 * torch.rand(B, 7, generator=generator, dtype=torch.float64)
+        pose = frame_pose(robot, q0, "wsg_tcp")
+        direction = pose[:, :2, 0] / pose[:, :2, 0].norm(dim=-1, keepdim=True)
+        box = pose[:, :2, 3] + 0.09 * direction
+        return push_problem(robot, torch.cat((q0, zeros), -1), box, box + 0.1 * direction, 50, 0.02)
+    q0 = torch.tensor([0.0, -0.3, 0.0, -1.6, 0.0, 1.0, 0.0], dtype=torch.float64) + 0.05 * torch.rand(B, 7, generator=generator, dtype=torch.float64)
+    target = torch.tensor([1.5, 0.0, 0.0], dtype=torch.float64) + 0.2 * torch.rand(B, 3, generator=generator, dtype=torch.float64) * torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64)
+    return throw_problem(robot, torch.cat((q0, zeros), -1), target, 50, 0.02)
+
+
+def contact_modes(robot, batches, options):
+    print("\n## (d) contact modes, N = 50, dt = 0.02, stage-1 DDP")
+    print("| mode | B | total (s) | per segment (s) | iterations (median, max) | linearize share | converged |")
+    print("|---|---|---|---|---|---|---|")
+    for mode in ("hold", "push", "throw"):
+        for B in batches:
+            problem = contact_segments(robot, mode, B)
+            start = time.perf_counter()
+            result = solve_ddp(problem, options)
+            total = time.perf_counter() - start
+            share = result.timings.get("linearize", 0.0) / max(result.wall_time, 1e-12)
+            print(f"| {mode} | {B} | {total:.2f} | {total / B:.2f} | {int(result.iterations.median())}, "
+                  f"{int(result.iterations.max())} | {share:.0%} | {sum(s == 'converged' for s in result.status)}/{B} |")
+
+
+def free_motion(robot, args, options):
     # (a) B = 1.
     goal = goals(1)
     problem, solve = ours(robot, goal, 100, options, args.device)

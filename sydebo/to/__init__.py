@@ -1,11 +1,16 @@
 """Trajectory optimisation: batched DDP and DDP-ADMM (SyDeBO §IV, Algorithm 2).
 
 Pieces, as in Crocoddyl: dynamics model (`models`) -> cost (`costs`) -> problem (`problem`) ->
-solver (`ddp`, `admm`, with projection `blocks`) -> result (`result`). See docs/to.md.
+solver (`ddp`, `admm`, with projection `blocks`) -> result (`result`). See docs/to.md. The contact
+modes (hold, push, throw: `contact_models`, `contact_modes`, `contact_blocks`) register in
+``MODES``; see docs/contact.md.
 """
 
 from .admm import ADMMOptions, solve_admm
 from .blocks import BoxBlock, ProjectionBlock, default_blocks, joint_position_box, joint_velocity_box, torque_box
+from .contact_blocks import FrictionConeBlock, contact_blocks, normal_force_block
+from .contact_models import HoldModel, PushModel, ThrowModel
+from .contact_modes import CONTACT_MODES
 from .costs import Proximal, QuadraticCost
 from .ddp import DDPOptions, solve_ddp
 from .models import ArmModel, DynamicsModel, LinearModel
@@ -13,7 +18,8 @@ from .problem import MODES, OCProblem
 from .result import TOResult
 
 __all__ = [
-    "ADMMOptions", "ArmModel", "BoxBlock", "DDPOptions", "DynamicsModel", "LinearModel", "MODES", "OCProblem",
-    "ProjectionBlock", "Proximal", "QuadraticCost", "TOResult", "default_blocks", "joint_position_box",
-    "joint_velocity_box", "solve_admm", "solve_ddp", "torque_box",
+    "ADMMOptions", "ArmModel", "BoxBlock", "CONTACT_MODES", "DDPOptions", "DynamicsModel", "FrictionConeBlock",
+    "HoldModel", "LinearModel", "MODES", "OCProblem", "ProjectionBlock", "Proximal", "PushModel", "QuadraticCost",
+    "TOResult", "ThrowModel", "contact_blocks", "default_blocks", "joint_position_box", "joint_velocity_box",
+    "normal_force_block", "solve_admm", "solve_ddp", "torque_box",
 ]

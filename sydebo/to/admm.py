@@ -38,7 +38,7 @@ import torch
 
 from .blocks import ProjectionBlock, default_blocks
 from .costs import Proximal
-from .ddp import DDPOptions, initial_guess, run_ddp, solve_ddp
+from .ddp import DDPOptions, initial_guess, run_ddp, solve_ddp, take_model
 from .problem import OCProblem
 from .result import CONVERGED, DIVERGED, MAX_ITERATIONS, RUNNING, TOResult, status_names
 
@@ -213,7 +213,7 @@ def solve_admm(problem: OCProblem, blocks: list[ProjectionBlock] | None = None, 
     def ddp_block(idx, ddp_options):
         """Minimise J + the proximal terms of the current xbar, w for the problems idx (warm-started)."""
         cost = problem.cost.take(idx).with_proximal(_proximal(problem, bound, solver["x"][idx], solver["u"][idx], idx))
-        core, _ = run_ddp(problem.model, cost, problem.x0[idx], problem.dt[idx], solver["x"][idx], solver["u"][idx],
+        core, _ = run_ddp(take_model(problem.model, idx), cost, problem.x0[idx], problem.dt[idx], solver["x"][idx], solver["u"][idx],
                           ddp_options, solver["reg"][idx], timings)
         for key, value in (("x", core.x), ("u", core.u), ("reg", core.reg), ("defect", core.gaps.abs().amax((1, 2)))):
             solver[key] = solver[key].index_copy(0, idx, value)

@@ -175,6 +175,11 @@ def _reg_update(reg, dreg, success, failure, opts):
     return reg, dreg
 
 
+def take_model(model, index):
+    """The model of the problems ``index``: models with per-problem parameters define ``take``."""
+    return model.take(index) if index is not None and hasattr(model, "take") else model
+
+
 def run_ddp(model, cost: QuadraticCost, x0, dt, x, u, opts: DDPOptions, reg=None, timings=None):
     """DDP iterations from (x, u) for the problems of ``cost``; returns the `_Core` state and the history.
 
@@ -227,10 +232,11 @@ def run_ddp(model, cost: QuadraticCost, x0, dt, x, u, opts: DDPOptions, reg=None
         idx = None if n_run == B else running.nonzero().squeeze(1)
         take = (lambda t: t) if idx is None else (lambda t: t[idx])  # noqa: E731
         sub_cost = cost if idx is None else cost.take(idx)
+        sub_model = take_model(model, idx)
         xs, us, gs, Js, regs, mus, dts = (take(t) for t in (state.x, state.u, state.gaps, state.J, state.reg, state.mu, dt))
 
         t = time.perf_counter()
-        A, Bm = model.linearize(xs[:, :-1], us, dts[:, None])
+        A, Bm = sub_model.linearize(xs[:, :-1], us, dts[:, None])
         clock("linearize", t)
         t = time.perf_counter()
         lx, lu = sub_cost.gradients(xs, us)
@@ -269,7 +275,7 @@ def run_ddp(model, cost: QuadraticCost, x0, dt, x, u, opts: DDPOptions, reg=None
             a = alphas[None, :, None, None]
             cand_x = pick(xs)[:, None] + a * pick(dx)[:, None]
             cand_u = pick(us)[:, None] + a * pick(du)[:, None]
-            cand_gaps = model.step(cand_x[:, :, :-1], cand_u, pick(dts)[:, None, None]) - cand_x[:, :, 1:]
+            cand_gaps = take_model(sub_model, p).step(cand_x[:, :, :-1], cand_u, pick(dts)[:, None, None]) - cand_x[:, :, 1:]
             cand_J = (sub_cost if p is None else sub_cost.take(p)).value(cand_x, cand_u)
             mu_p = pick(mus)[:, None]
             merit = cand_J + mu_p * cand_gaps.abs().sum((-1, -2))

@@ -4,6 +4,9 @@ A model maps a state x ``[..., nx]`` and a control u ``[..., nu]`` (any leading 
 x, u and the step ``dt``, a tensor broadcastable to ``x.shape[:-1]``) to the next state, and gives
 the exact Jacobians of that map. The solvers call `step` and `linearize` once per iteration for all
 knots of all problems together, so an implementation should be batched, not loop over samples.
+A model with per-problem parameters (the contact modes' object mass, grasp offset, ...) also
+defines ``take(index)`` -> the model of those problems; the solvers call it when they iterate on a
+subset of the batch, so the leading dimension of x is then always the problem.
 """
 
 from __future__ import annotations

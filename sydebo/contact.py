@@ -1,0 +1,334 @@
+"""Contact segments for the trajectory optimiser: build hold, push and throw problems, check them, solve.
+
+`hold_problem`, `push_problem`, `throw_problem` turn the query's segments (arm start/goal states,
+the box and its grasp or placement, the throw target) into `OCProblem` batches of the contact modes
+(`sydebo.to.contact_models`: arm + box + contact force lambda in the state). `diagnose` names the
+problems that cannot succeed (box too heavy, throw target out of range, push target behind the box),
+and `solve_contact` runs DDP-ADMM with the mode's blocks on the others and gives those a status
+saying why, instead of a NaN. See docs/contact.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import torch
+
+from sydebo.kinematics import frame_pose
+from sydebo.to import ADMMOptions, OCProblem, TOResult, contact_blocks, solve_admm
+from sydebo.to.contact_models import (GRAVITY, TCP_FRAME, HoldModel, PushModel, ThrowModel, gripper_point,
+                                      matrix_to_quaternion)
+from sydebo.to.contact_modes import hold_weights, push_weights, throw_weights
+from sydebo.to.ddp import take_model
+
+BOX_TOO_HEAVY = "box_too_heavy"
+TARGET_OUT_OF_RANGE = "throw_target_out_of_range"
+TARGET_BEHIND_BOX = "push_target_behind_box"
+
+
+@dataclasses.dataclass(frozen=True)
+class BoxObject:
+    """A box's mass (kg), principal inertia about its centre (kg m^2, box axes) and size (m)."""
+
+    mass: float
+    inertia: tuple[float, float, float]
+    size: tuple[float, float, float]
+
+    @classmethod
+    def uniform(cls, mass: float, size) -> "BoxObject":
+        a, b, c = size
+        return cls(mass, (mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12), tuple(size))
+
+
+# The authors' box models (notes §6.3); the black box's inertia is the uniform cuboid's.
+RED_BLOCK = BoxObject(0.1, (3.6e-4, 6.15e-5, 3.6e-4), (0.06, 0.06, 0.17))
+BLACK_BOX = BoxObject.uniform(0.122, (0.065, 0.055, 0.17))
+LARGE_BOX = BoxObject(1.0, (3.63e-4, 3.63e-4, 6e-5), (0.18, 0.18, 0.2))
+KNOWN_BOXES = (RED_BLOCK, BLACK_BOX, LARGE_BOX)
+
+
+def box_for_size(size) -> BoxObject:
+    """The known box (red block, black box, large box) with this size (a scene box's ``size``)."""
+    for box in KNOWN_BOXES:
+        if np.allclose(box.size, size, atol=1e-6):
+            return box
+    raise ValueError(f"no known box of size {tuple(size)}; known: {[b.size for b in KNOWN_BOXES]}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactConfig:
+    """Contact-model settings: integrator, Baumgarte rate (1/s), table friction of a pushed box,
+    gripper-box friction coefficient (friction-cone block)."""
+
+    integrator: str = "rk4"
+    stabilisation: float = 50.0
+    table_friction: float = 0.3
+    gripper_friction: float = 1.0
+
+
+def _rows(value, B, dtype, device, width=None) -> torch.Tensor:
+    t = torch.as_tensor(np.asarray(value, dtype=float), dtype=dtype, device=device)
+    if width is not None and t.shape[-1] != width:
+        raise ValueError(f"expected entries of size {width}, got shape {tuple(t.shape)}")
+    t = t.reshape(-1, t.shape[-1] if t.ndim else 1)
+    if t.shape[0] not in (1, B):
+        raise ValueError(f"expected 1 or {B} rows, got {t.shape[0]}")
+    return t.expand(B, t.shape[-1]).contiguous()
+
+
+def _arm_states(robot, arm_x0, arm_x_goal):
+    x0 = torch.as_tensor(arm_x0, dtype=robot.dtype, device=robot.device)
+    x0 = x0[None] if x0.ndim == 1 else x0
+    goal = torch.as_tensor(x0 if arm_x_goal is None else arm_x_goal, dtype=robot.dtype, device=robot.device)
+    goal = goal[None] if goal.ndim == 1 else goal
+    if x0.shape[-1] != robot.nx or goal.shape[-1] != robot.nx:
+        raise ValueError(f"arm states must have {robot.nx} entries (q, qd), got {tuple(x0.shape)} and {tuple(goal.shape)}")
+    B = max(x0.shape[0], goal.shape[0])
+    return x0.expand(B, -1).contiguous(), goal.expand(B, -1).contiguous(), B
+
+
+def _boxes(box, B):
+    boxes = list(box) if isinstance(box, (list, tuple)) else [box]
+    if len(boxes) not in (1, B):
+        raise ValueError(f"give one box or {B}, got {len(boxes)}")
+    return boxes
+
+
+def _grasp_parameters(robot, boxes, B, grasp_position, grasp_rotation):
+    dtype, device = robot.dtype, robot.device
+    eye = np.eye(3).reshape(1, 9)
+    return {"mass": _rows([[b.mass] for b in boxes], B, dtype, device),
+            "inertia": _rows([b.inertia for b in boxes], B, dtype, device),
+            "grasp_position": _rows(np.zeros(3) if grasp_position is None else grasp_position, B, dtype, device, 3),
+            "grasp_rotation": _rows(eye if grasp_rotation is None else np.asarray(grasp_rotation, dtype=float).reshape(-1, 9),
+                                    B, dtype, device, 9)}
+
+
+def _held_state(model, arm_x):
+    """Full hold/throw state of an arm state with the box exactly at its grasp and moving with it."""
+    robot, n = model.robot, model.robot.nq
+    params = model._flat_params(arm_x.shape[:1])
+    q, qd = arm_x[:, :n], arm_x[:, n:]
+    point, rotation, point_jacobian, angular_jacobian, _, _ = gripper_point(robot, q, qd, params["grasp_position"])
+    box_rotation = rotation @ params["grasp_rotation"].reshape(-1, 3, 3)
+    velocity = (point_jacobian @ qd[..., None])[..., 0]
+    omega = (angular_jacobian @ qd[..., None])[..., 0]
+    extra = torch.zeros(arm_x.shape[0], model.nx - model.physical_size, dtype=arm_x.dtype, device=arm_x.device)
+    return torch.cat((arm_x, point, matrix_to_quaternion(box_rotation), velocity, omega, extra), -1)
+
+
+def _with_contact_force(model, x):
+    lam = model.layout()["lambda"]
+    x = x.clone()
+    x[:, lam] = model.contact_force(x, model.quasi_static_control(x))
+    return x
+
+
+def hold_problem(robot, arm_x0, arm_x_goal, N: int, dt, box=RED_BLOCK, grasp_position=None, grasp_rotation=None,
+                 config: ContactConfig = ContactConfig(), **weights) -> OCProblem:
+    """A batch of held-box segments (mode "hold"): arm states (q, qd) ``[B, 14]`` from start to goal.
+
+    ``box``: a `BoxObject` or one per problem; ``grasp_position`` ``[B or 1, 3]`` / ``grasp_rotation``
+    ``[B or 1, 3, 3]``: the box centre and axes in the TCP frame (the query's ``HeldBox`` pose; default
+    at the TCP, aligned). The box starts exactly at its grasp; x0's lambda is the contact force there
+    under the quasi-static torque. ``weights``: Q, R, Qf, u_ref overrides (default: `hold_weights`).
+    """
+    x0, goal, B = _arm_states(robot, arm_x0, arm_x_goal)
+    params = _grasp_parameters(robot, _boxes(box, B), B, grasp_position, grasp_rotation)
+    model = HoldModel(robot, params, config.integrator, config.stabilisation)
+    return _problem(robot, model, _with_contact_force(model, _held_state(model, x0)), _held_state(model, goal),
+                    N, dt, "hold", hold_weights, weights, config)
+
+
+def throw_problem(robot, arm_x0, target, N: int, dt, box=RED_BLOCK, grasp_position=None, grasp_rotation=None,
+                  release_q=None, config: ContactConfig = ContactConfig(), **weights) -> OCProblem:
+    """A batch of throw swings (mode "throw"): from arm state ``arm_x0`` the box is swung and released
+    at the last knot; it should land on ``target`` ``[B, 3]`` (base frame; the landing is measured on
+    the plane z = target z, the bin opening). ``release_q`` ``[B, 7]``: the nominal release pose (the
+    query's ``ThrowRelease.q``), a weak running-cost reference; default the start pose.
+    """
+    x0, _, B = _arm_states(robot, arm_x0, None)
+    target = _rows(target, B, robot.dtype, robot.device, 3)
+    params = dict(_grasp_parameters(robot, _boxes(box, B), B, grasp_position, grasp_rotation), target_height=target[:, 2:])
+    model = ThrowModel(robot, params, config.integrator, config.stabilisation)
+    n = robot.nq
+    q_ref = x0[:, :n] if release_q is None else _rows(release_q, B, robot.dtype, robot.device, n)
+    start = _with_contact_force(model, _held_state(model, x0))
+    goal = torch.zeros_like(start)
+    goal[:, :n] = q_ref
+    goal[:, model.layout()["landing"]] = target[:, :2]
+    return _problem(robot, model, start, goal, N, dt, "throw", throw_weights, weights, config)
+
+
+def push_problem(robot, arm_x0, box_position, box_target, N: int, dt, box=LARGE_BOX, arm_q_goal=None,
+                 config: ContactConfig = ContactConfig(), **weights) -> OCProblem:
+    """A batch of push strokes (mode "push"): the TCP starts at rest against the box's rear face and
+    pushes the box (centre ``box_position`` ``[B, 2]``, base frame, at rest) to ``box_target`` ``[B, 2]``.
+
+    The push direction is the TCP's approach axis (its x axis) projected on the table; the contact
+    point and height are where the TCP is at the start. ``arm_q_goal`` ``[B, 7]``: the stroke's end
+    pose (the query's), a weak running reference; default the start pose.
+    """
+    x0, _, B = _arm_states(robot, arm_x0, None)
+    dtype, device, n = robot.dtype, robot.device, robot.nq
+    box_position = _rows(box_position, B, dtype, device, 2)
+    box_target = _rows(box_target, B, dtype, device, 2)
+    pose = frame_pose(robot, x0[:, :n], TCP_FRAME)
+    params = {"mass": _rows([[b.mass] for b in _boxes(box, B)], B, dtype, device),
+              "table_friction": _rows([[config.table_friction]], B, dtype, device),
+              "pusher_offset": torch.zeros(B, 3, dtype=dtype, device=device),
+              "contact_offset": pose[:, :2, 3] - box_position, "contact_height": pose[:, 2:3, 3],
+              "push_direction": pose[:, :2, 0] / pose[:, :2, 0].norm(dim=-1, keepdim=True).clamp_min(1e-12)}
+    model = PushModel(robot, params, config.integrator, config.stabilisation)
+    layout = model.layout()
+    start = torch.zeros(B, model.nx, dtype=dtype, device=device)
+    start[:, :2 * n] = x0
+    start[:, layout["box_position"]] = box_position
+    start = _with_contact_force(model, start)
+    goal = torch.zeros_like(start)
+    goal[:, :n] = x0[:, :n] if arm_q_goal is None else _rows(arm_q_goal, B, dtype, device, n)
+    goal[:, layout["box_position"]] = box_target
+    return _problem(robot, model, start, goal, N, dt, "push", push_weights, weights, config)
+
+
+def _problem(robot, model, x0, x_goal, N, dt, mode, default_weights, overrides, config):
+    unknown = set(overrides) - {"Q", "R", "Qf", "u_ref"}
+    if unknown:
+        raise ValueError(f"unknown weight arguments {sorted(unknown)}; allowed: Q, R, Qf, u_ref")
+    Q, R, Qf = default_weights(model, robot)
+    problem = OCProblem(robot, x0, x_goal, N, dt, Q=overrides.get("Q", Q), R=overrides.get("R", R),
+                        Qf=overrides.get("Qf", Qf), u_ref=overrides.get("u_ref"), integrator=config.integrator,
+                        mode=mode, model=model, state_layout=model.layout(), control_layout={"tau": slice(0, robot.nu)})
+    problem.contact_config = config
+    return problem
+
+
+# -- feasibility ---------------------------------------------------------------------------------
+
+
+def _reach_bounds(robot, grasp_offset: torch.Tensor) -> torch.Tensor:
+    """Upper bounds [B, n] on the distance from each joint's axis to the held box centre (triangle
+    inequality over the link offsets, the TCP frame offset and the grasp offset)."""
+    links = robot.joint_translation.norm(dim=-1)  # offset of joint i from joint i-1 (body i-1 frame)
+    tcp = robot.frame(TCP_FRAME)
+    tail = tcp.translation.norm() + grasp_offset.norm(dim=-1)  # [B]
+    outward = torch.flip(torch.cumsum(torch.flip(links[1:], (0,)), 0), (0,))  # sum_{j>i} |t_j|, i = 0..n-2
+    outward = torch.cat((outward, outward.new_zeros(1)))
+    return outward[None] + tail[:, None]
+
+
+def throw_range_bound(robot, problem: OCProblem) -> torch.Tensor:
+    """A necessary condition of a throw, ``[B]`` metres: the farthest horizontal distance from the base
+    axis that any release within the velocity limits can reach on the target plane (release speed
+    <= sum_i qd_max,i r_i, release height <= the base height + the arm's reach, then the optimal angle)."""
+    params = problem.model.params
+    limits = (robot.contact_limits or robot.planning_limits).qd_max
+    radii = _reach_bounds(robot, params["grasp_position"].expand(problem.B, 3))
+    speed = (radii * limits[None]).sum(-1)
+    reach = radii[:, 0] + robot.joint_translation[0].norm()
+    height = (reach - params["target_height"].expand(problem.B, 1)[:, 0]).clamp_min(0.0)
+    flight = speed / GRAVITY * torch.sqrt(speed * speed + 2 * GRAVITY * height)
+    return reach + flight
+
+
+def diagnose(problem: OCProblem) -> tuple[str | None, ...]:
+    """Per problem, why it cannot succeed (`BOX_TOO_HEAVY`, `TARGET_OUT_OF_RANGE`,
+    `TARGET_BEHIND_BOX`), or None. Box too heavy: holding it still at the start or goal needs a
+    torque beyond the robot's contact torque limits."""
+    model, robot = problem.model, problem.robot
+    reasons: list[str | None] = [None] * problem.B
+    limits = robot.contact_limits or robot.planning_limits
+
+    def flag(mask, reason):
+        for b in mask.nonzero().flatten().tolist():
+            reasons[b] = reasons[b] or reason
+
+    if isinstance(model, HoldModel):
+        n = robot.nq
+        for state in (problem.x0, problem.x_goal):
+            rest = state.clone()
+            rest[:, n:2 * n] = 0.0
+            if not isinstance(model, ThrowModel) or state is problem.x0:
+                torque = model.quasi_static_control(_held_state(model, rest[:, :2 * n]))
+                flag((torque.abs() > limits.tau_max).any(-1), BOX_TOO_HEAVY)
+    if isinstance(model, ThrowModel):
+        target = problem.x_goal[:, model.layout()["landing"]]
+        flag(target.norm(dim=-1) > throw_range_bound(robot, problem), TARGET_OUT_OF_RANGE)
+    if isinstance(model, PushModel):
+        layout = model.layout()
+        travel = problem.x_goal[:, layout["box_position"]] - problem.x0[:, layout["box_position"]]
+        direction = model.params["push_direction"].expand(problem.B, 2)
+        flag((travel * direction).sum(-1) <= 0, TARGET_BEHIND_BOX)
+    return tuple(reasons)
+
+
+# -- solving -------------------------------------------------------------------------------------
+
+
+def subproblem(problem: OCProblem, index: torch.Tensor) -> OCProblem:
+    """The problems ``index`` of a batch, as a problem of their own (same mode, model parameters)."""
+    cost = problem.cost
+    sub = OCProblem(problem.robot, problem.x0[index], problem.x_goal[index], problem.N, problem.dt[index],
+                    Q=cost.Q[index], R=cost.R[index], Qf=cost.Qf[index], u_ref=cost.u_ref[index],
+                    integrator=problem.integrator, mode=problem.mode, model=take_model(problem.model, index),
+                    state_layout=problem.state_layout, control_layout=problem.control_layout)
+    sub.contact_config = getattr(problem, "contact_config", ContactConfig())
+    return sub
+
+
+def _scatter(full, part, index, dim):
+    return full.index_copy(dim, index, part.to(full.dtype))
+
+
+def solve_contact(problem: OCProblem, blocks=None, options: ADMMOptions | None = None, **warm) -> TOResult:
+    """DDP-ADMM on the feasible problems of a contact-mode batch; the others get the `diagnose` reason
+    as status, x = x0 at every knot, u = the quasi-static torque and cost inf.
+
+    ``blocks=None``: `contact_blocks` of the mode (contact limits; the friction cone for "push",
+    mu = the problem's ``ContactConfig.gripper_friction``). ``warm``: `solve_admm` warm starts.
+    Contact force per knot: ``result.x[..., problem.layout_slice("x", "lambda")]``.
+    """
+    if problem.mode not in ("hold", "push", "throw"):
+        raise ValueError(f"solve_contact is for the contact modes, got mode {problem.mode!r}")
+    config = getattr(problem, "contact_config", ContactConfig())
+    if blocks is None:
+        blocks = contact_blocks(problem.robot, problem.mode, mu=config.gripper_friction)
+    reasons = diagnose(problem)
+    feasible = torch.tensor([r is None for r in reasons], device=problem.device)
+    if bool(feasible.all()):
+        return solve_admm(problem, blocks, options, **warm)
+    B, N = problem.B, problem.N
+    x = problem.x0[:, None].expand(B, N + 1, problem.nx).clone()
+    u = problem.model.quasi_static_control(problem.x0)[:, None].expand(B, N, problem.nu).clone()
+    status = list(reasons)
+    cost = torch.full((B,), math.inf, dtype=problem.dtype, device=problem.device)
+    zeros = torch.zeros(B, dtype=problem.dtype, device=problem.device)
+    if not bool(feasible.any()):
+        return TOResult(x=x, u=u, cost=cost, status=tuple(status), iterations=torch.zeros(B, dtype=torch.int64),
+                        cost_history=cost[None], defect=zeros, reg=zeros, wall_time=0.0, x_bar=x, u_bar=u)
+    index = feasible.nonzero().flatten()
+    part = solve_admm(subproblem(problem, index), blocks, options,
+                      **{k: (v if not isinstance(v, torch.Tensor) else v[index]) for k, v in warm.items()})
+    for i, b in enumerate(index.tolist()):
+        status[b] = part.status[i]
+    history = cost[None].expand(part.cost_history.shape[0], B).clone()
+
+    def per_block(values, dim):
+        out = {}
+        for name, value in values.items():
+            shape = list(value.shape)
+            shape[dim] = B
+            out[name] = _scatter(torch.zeros(shape, dtype=value.dtype, device=value.device), value, index, dim)
+        return out
+
+    return TOResult(
+        x=_scatter(x, part.x, index, 0), u=_scatter(u, part.u, index, 0), cost=_scatter(cost, part.cost, index, 0),
+        status=tuple(status), iterations=_scatter(torch.zeros(B, dtype=torch.int64), part.iterations, index, 0),
+        cost_history=_scatter(history, part.cost_history, index, 1), defect=_scatter(zeros, part.defect, index, 0),
+        reg=_scatter(zeros, part.reg, index, 0), wall_time=part.wall_time, timings=part.timings,
+        x_bar=_scatter(x, part.x_bar, index, 0), u_bar=_scatter(u, part.u_bar, index, 0),
+        residuals=per_block(part.residuals, 1), dual_residuals=per_block(part.dual_residuals, 1),
+        duals=per_block(part.duals, 0), projections=per_block(part.projections, 0), rho=per_block(part.rho, 0),
+        admm_iterations=_scatter(torch.zeros(B, dtype=torch.int64), part.admm_iterations, index, 0))
