@@ -1,8 +1,9 @@
-"""Command line: ``python -m sydebo demo``.
+"""Command line: ``python -m sydebo demo`` and ``python -m sydebo plan``.
 
 The demo runs the main job on the embedded default scene. Until the planner lands it is a batched
 closed-loop rollout of the IIWA7 (computed-torque control to random joint goals, RK4 with the torch
-dynamics), written to a run folder.
+dynamics), written to a run folder. ``plan`` runs the bilevel planner (`sydebo.planner`) on a scene and
+writes its run folder, ``plan.json`` and ``actions.txt`` (the action table).
 """
 
 from __future__ import annotations
@@ -91,6 +92,60 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .planner import PlannerConfig, PlannerConfigError, plan
+    from .scenes import SceneError, load_scene
+
+    try:
+        scene = load_scene(args.scene)
+        config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
+    except (OSError, SceneError, PlannerConfigError, ValueError) as error:
+        print(f"plan: {error}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)  # the TO tensors are small: threads contend (docs/to.md)
+    folder = _run_folder(args.out, f"plan-{scene.name}")
+    with tqdm(desc=f"planning {scene.name}", unit=" expansions", file=sys.stderr, dynamic_ncols=True) as bar:
+        def progress(kind: str, data: dict) -> None:
+            if kind == "expand":
+                bar.update(1)
+                bar.set_postfix(depth=data["depth"], g=f"{data['g']:.4g}", refresh=False)
+            elif kind == "search_start":
+                bar.set_description(f"planning {scene.name}, search {data['search']}")
+            elif kind == "refine":
+                bar.write(f"refinement of {data['actions']} actions: "
+                          + ("accepted" if data["accepted"] else f"rejected ({data['reason']})"), file=sys.stderr)
+
+        result = plan(scene, n_solutions=args.solutions, decompose=not args.no_decompose, seed=args.seed,
+                      config=config, progress=progress)
+    plans = result if isinstance(result, list) else [result]
+    summaries = [p.summary() for p in plans]
+    (folder / "plan.json").write_text(json.dumps(summaries[0] if len(plans) == 1 else summaries, indent=2) + "\n")
+    if not plans[0].solved:
+        print(f"plan: no plan for {scene.name}: {plans[0].explain()}", file=sys.stderr)
+        print(f"report written to {(folder / 'plan.json').resolve()}")
+        return 1
+    tables = []
+    for k, p in enumerate(plans):
+        p.save(folder if len(plans) == 1 else folder / f"solution_{k}", overwrite=True)
+        tables.append((f"solution {k} of {len(plans)}\n" if len(plans) > 1 else "") + p.action_table())
+    (folder / "actions.txt").write_text("\n\n".join(tables) + "\n")
+    print("\n\n".join(tables))
+    timings = plans[0].timings
+    print(f"planned in {timings['total']:.1f} s (query {timings['query']:.1f} s, stage-1 DDP {timings['stage1_ddp']:.1f} s, "
+          f"stage-2 ADMM {timings['stage2_admm']:.1f} s)")
+    print(f"output written to {folder.resolve()}")
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sydebo", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -101,6 +156,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--dt", type=float, default=0.01, help="RK4 step in seconds")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(handler=cmd_demo)
+    planner = sub.add_parser("plan", help="plan a scene with the bilevel planner and write its run folder")
+    planner.add_argument("scene", help="clutter, conveyor or a scene YAML file")
+    planner.add_argument("--solutions", type=_positive_int, default=1, help="K best plans (default 1)")
+    planner.add_argument("--no-decompose", action="store_true", help="one search over the whole task")
+    planner.add_argument("--seed", type=int, default=0, help="seed of the IK restarts")
+    planner.add_argument("--config", help="planner config YAML (sydebo.planner.PlannerConfig)")
+    planner.add_argument("--out", help="run folder (default: runs/plan-SCENE-TIMESTAMP)")
+    planner.set_defaults(handler=cmd_plan)
     return parser
 
 

@@ -26,3 +26,51 @@ def test_demo_writes_a_run_folder_and_says_where(tmp_path):
 def test_demo_rejects_bad_arguments(flag):
     done = subprocess.run([sys.executable, "-m", "sydebo", "demo", *flag], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "must be" in done.stderr
+
+
+def test_plan_writes_the_run_folder_and_an_action_table(tmp_path):
+    """`plan` on a generated two-box scene (stage 1 only, coarse knots: a few seconds)."""
+    import yaml
+
+    from sydebo.planner import Plan
+    from sydebo.scenes import generate_clutter_scene, save_scene
+
+    scene_file = tmp_path / "two_boxes.yaml"
+    save_scene(generate_clutter_scene(2, seed=0, group_size=2), scene_file)
+    config = tmp_path / "quick.yaml"
+    config.write_text(yaml.safe_dump({"dt": 0.05, "refine": False, "ddp": {"max_iterations": 30}}))
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "sydebo", "plan", str(scene_file), "--config", str(config), "--seed", "1",
+                           "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "expansions" in done.stderr  # the progress bar
+    assert "(release iiwa box_0 table_1)" in done.stdout and str(out.resolve()) in done.stdout
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["status"] == "solved" and len(summary["actions"]) == 8
+    assert (out / "actions.txt").read_text().splitlines()[0].split()[:3] == ["#", "subtask", "action"]
+    loaded = Plan.load(out)
+    assert loaded.actions == summary["actions"] and loaded.seed == 1
+
+
+def test_plan_reports_an_unreachable_goal(tmp_path):
+    import dataclasses
+
+    from sydebo.scenes import generate_clutter_scene, save_scene
+
+    scene = generate_clutter_scene(2, seed=0, group_size=2)
+    far = dataclasses.replace(scene, robot=dataclasses.replace(scene.robot, position=(-1.5, 0.0, scene.robot.position[2])))
+    scene_file = tmp_path / "far.yaml"
+    save_scene(far, scene_file)
+    config = tmp_path / "quick.yaml"
+    config.write_text("dt: 0.05\nrefine: false\n")
+    done = subprocess.run([sys.executable, "-m", "sydebo", "plan", str(scene_file), "--config", str(config),
+                           "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1
+    assert "no IK solution" in done.stderr and "(on box_0 table_1)" in done.stderr
+    assert json.loads((tmp_path / "run" / "plan.json").read_text())["status"] == "exhausted"
+
+
+@pytest.mark.parametrize("args", [["nowhere.yaml"], ["clutter", "--solutions", "0"]])
+def test_plan_rejects_bad_arguments(args):
+    done = subprocess.run([sys.executable, "-m", "sydebo", "plan", *args], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.strip()

@@ -1,0 +1,200 @@
+"""The bilevel planner end to end on a small generated clutter scene (one red box behind one black box).
+
+One refined plan (dt 0.05, capped DDP) is shared by most tests (about 17 s on the 2-core machine);
+the other tests run stage 1 only.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from sydebo.dynamics import rk4_step
+from sydebo.planner import Plan, PlannerConfig, PlannerConfigError, plan, resolve_to_modes
+from sydebo.scenes import generate_clutter_scene, load_scene
+from sydebo.search import SearchConfig
+from sydebo.symbolic import problem_from_scene
+from sydebo.to import DDPOptions
+
+QUICK = PlannerConfig(dt=0.05, ddp=DDPOptions(max_iterations=30))
+STAGE1 = dataclasses.replace(QUICK, refine=False)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return generate_clutter_scene(2, seed=0, group_size=2)
+
+
+@pytest.fixture(scope="module")
+def refined(scene, robot):
+    torch.set_num_threads(1)
+    return plan(scene, config=QUICK, robot=robot)
+
+
+def replay_reaches_goal(scene, actions) -> bool:
+    """Apply the action strings with pyperplan's operators from the initial state; every one must apply."""
+    task = problem_from_scene(scene).load()
+    operators = {op.name: op for op in task.operators}
+    state = frozenset(task.initial_state)
+    for action in actions:
+        op = operators[action]
+        assert op.applicable(state), f"{action} is not applicable"
+        state = op.apply(state)
+    return task.goal_reached(state)
+
+
+def test_plan_solves_the_symbolic_task(scene, refined):
+    assert refined.solved, refined.explain()
+    assert replay_reaches_goal(scene, refined.actions)
+    # the black box in front is cleared first, then the red one goes to the goal table
+    assert refined.actions[0].endswith("box_1 table_0)") and refined.actions[-1] == "(release iiwa box_0 table_1)"
+    assert len(refined.actions) == 8
+    # top grasps at 0.8-0.9 m from the base are out of reach: pruned with an IK reason, side grasps taken
+    assert all("side" in a for a in refined.actions if a.startswith("(move-to-object"))
+    assert refined.stats["edges_pruned"] >= 1
+
+
+def test_costs_add_up(refined):
+    # total = Σ refined J_path + Σ J_discrete; J_discrete = α^p · 10 for the first touch of each box
+    discrete = [s.info["discrete_cost"] for s in refined.segments]
+    assert sorted(d for d in discrete if d) == [10.0, 15.0]
+    assert refined.total_cost == pytest.approx(sum(s.cost for s in refined.segments) + sum(discrete), rel=1e-12)
+    for s in refined.segments:
+        assert s.cost == pytest.approx(sum(p["cost"] for p in s.info["pieces"]), rel=1e-12)
+        assert s.info["stage"] == 2 and s.status == "converged"
+    assert np.isfinite(refined.search_cost) and refined.search_cost > 0
+
+
+def test_segments_are_continuous(refined):
+    assert refined.continuity(atol=1e-9) == []
+    assert refined.segments[0].t[0] == 0.0
+    assert np.abs(refined.segments[0].q[0]).max() == 0.0  # the robot starts at rest at q = 0
+
+
+def test_refined_segments_are_dynamically_consistent(refined, robot, pin_model, pin_data):
+    """Knot by knot: our RK4 and an independent Pinocchio-ABA RK4 from each knot reach the next.
+
+    A whole segment re-simulated open loop is not a usable check: the free arm amplifies a 1e-9
+    perturbation to ~0.2 rad in 4 s (docs/planner.md), so it measures the arm's instability, not the plan.
+    """
+    import pinocchio
+
+    def pin_rk4(x, u, dt):
+        def f(x):
+            return np.concatenate([x[7:], pinocchio.aba(pin_model, pin_data, x[:7], x[7:], u)])
+        k1 = f(x); k2 = f(x + dt / 2 * k1); k3 = f(x + dt / 2 * k2); k4 = f(x + dt * k3)
+        return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    worst_ours = worst_pin = 0.0
+    for s in refined.segments:
+        x = np.hstack([s.q, s.qd])
+        ours = rk4_step(robot, torch.from_numpy(x[:-1]), torch.from_numpy(s.tau), torch.from_numpy(s.dt)[:, None]).numpy()
+        worst_ours = max(worst_ours, np.abs(ours - x[1:]).max())
+        k = np.arange(0, s.n_intervals, 4)  # every 4th interval keeps Pinocchio's Python loop short
+        pin = np.array([pin_rk4(x[i], s.tau[i], s.dt[i]) for i in k])
+        worst_pin = max(worst_pin, np.abs(pin - x[k + 1]).max())
+    assert worst_ours <= 1e-8
+    assert worst_pin <= 1e-6
+
+
+def test_limits_after_refinement(refined, robot):
+    limits = robot.planning_limits
+    for s in refined.segments:
+        assert np.all(np.abs(s.q) <= limits.q_max.numpy() + 1e-9)
+        assert np.all(np.abs(s.tau) <= limits.tau_max.numpy() * 1.001)
+        # x̄ is inside the box and x within ADMM's primal tolerance of it (eps 1e-4 summed over knots)
+        assert np.all(np.abs(s.qd) <= limits.qd_max.numpy() * 1.005)
+        assert all(p["limit_excess"]["qd"] <= 5e-3 for p in s.info["pieces"])
+        assert all(len(history) >= 1 for history in s.residuals.values())
+    assert any(key.endswith("/joint_velocity") for key in refined.segments[0].residuals)
+
+
+def test_plan_metadata_statistics_and_modes(refined, robot):
+    modes = resolve_to_modes(robot)
+    assert modes["free"] == "free"
+    assert refined.metadata["to_modes"] == modes
+    # the registered contact modes carry the object's state: not yet built by the planner, so stand-ins
+    assert set(refined.metadata["stand_in_modes"]) == {m for m, t in modes.items() if m != t}
+    hold_pieces = [p for s in refined.segments for p in s.info["pieces"] if p["mode"] == "hold"]
+    assert hold_pieces and all(p["to_mode"] == modes["hold"] for p in hold_pieces)
+    assert [s.held_object for s in refined.segments][2] == "box_1"
+    stats = refined.stats
+    assert stats["nodes_expanded"] >= len(refined.actions)
+    assert stats["stage1_problems"] >= stats["stage1_ddp_calls"] >= stats["nodes_expanded"]
+    assert stats["stage2_admm_calls"] == sum(len(s.info["pieces"]) for s in refined.segments)
+    assert stats["to_calls"] == stats["stage1_ddp_calls"] + stats["stage2_admm_calls"]
+    for phase in ("query", "stage1_ddp", "stage2_admm", "total"):
+        assert refined.timings[phase] > 0
+    assert refined.timings["total"] >= refined.timings["stage1_ddp"] + refined.timings["stage2_admm"]
+    assert [e["kind"] for e in refined.search_events].count("expand") == stats["nodes_expanded"]
+    assert refined.subtasks[0]["goals"] == ["(on box_0 table_1)"] and refined.subtasks[0]["actions"] == refined.actions
+    assert "total cost" in refined.action_table() and refined.actions[3] in refined.action_table()
+
+
+def test_save_load_round_trip(refined, tmp_path):
+    folder = refined.save(tmp_path / "run")
+    for name in ("run.mcap", "summary.parquet", "replay.html"):
+        assert (folder / name).is_file()
+    loaded = Plan.load(folder)
+    assert loaded.actions == refined.actions and loaded.status == "solved"
+    assert loaded.total_cost == refined.total_cost and loaded.search_cost == refined.search_cost
+    assert loaded.stats == refined.stats and loaded.subtasks == refined.subtasks
+    assert all(a.equals(b) for a, b in zip(loaded.segments, refined.segments))
+    assert loaded.metadata["to_modes"] == refined.metadata["to_modes"]
+
+
+def test_no_decompose_reaches_the_same_goals(scene, robot):
+    decomposed = plan(scene, config=STAGE1, robot=robot)
+    monolithic = plan(scene, decompose=False, config=STAGE1, robot=robot)
+    assert decomposed.solved and monolithic.solved
+    assert replay_reaches_goal(scene, decomposed.actions) and replay_reaches_goal(scene, monolithic.actions)
+    assert monolithic.actions == decomposed.actions  # one subtask here: the same search
+    assert all(s.info["stage"] == 1 for s in monolithic.segments)
+
+
+def test_several_solutions_come_as_a_list(scene, robot):
+    """K = 2 on a scene whose tree holds one plan (side grasps forced, one slot each): a list with it."""
+    plans = plan(scene, n_solutions=2, config=STAGE1, robot=robot)
+    single = plan(scene, config=STAGE1, robot=robot)
+    assert isinstance(plans, list) and [p.actions for p in plans] == [single.actions]
+    assert plans[0].total_cost == single.total_cost
+
+
+def test_unreachable_goal_is_reported(scene, robot):
+    far = dataclasses.replace(scene, robot=dataclasses.replace(scene.robot, position=(-1.5, 0.0, scene.robot.position[2])))
+    config = dataclasses.replace(STAGE1, search=SearchConfig(node_budget=50))
+    result = plan(far, config=config, robot=robot)
+    assert not result.solved and result.status == "exhausted"
+    assert result.segments == []
+    report = result.explain()
+    assert "subtask 1" in report and "(on box_0 table_1)" in report and "no IK solution" in report
+
+
+def test_budget_stops_the_search(scene, robot):
+    config = dataclasses.replace(STAGE1, search=SearchConfig(node_budget=2))
+    result = plan(scene, config=config, robot=robot)
+    assert result.status == "node_budget" and "node budget" in result.explain()
+
+
+def test_config_from_yaml_mapping():
+    config = PlannerConfig.from_dict({"dt": 0.05, "refine": False, "search": {"node_budget": 10},
+                                      "ddp": {"max_iterations": 5}, "admm": {"eps_abs": 1e-5, "ddp": {"max_iterations": 2}}})
+    assert config.search.node_budget == 10 and config.ddp.max_iterations == 5
+    assert config.admm.eps_abs == 1e-5 and config.admm.ddp.max_iterations == 2
+    assert PlannerConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(PlannerConfigError, match="unknown planner config keys"):
+        PlannerConfig.from_dict({"dtt": 0.05})
+    with pytest.raises(PlannerConfigError, match="ddp"):
+        PlannerConfig.from_dict({"ddp": {"iterations": 3}})
+    with pytest.raises(PlannerConfigError, match="dt"):
+        PlannerConfig(dt=-1.0)
+
+
+@pytest.mark.slow
+def test_real_clutter_first_subtask_stage1(robot):
+    """The paper's clutter scene, stage 1 only at dt 0.05: the 24-action plan sorting both red boxes."""
+    scene = load_scene("clutter")
+    result = plan(scene, config=STAGE1, robot=robot)
+    assert result.solved, result.explain()
+    assert len(result.actions) == 24 and replay_reaches_goal(scene, result.actions)
