@@ -60,12 +60,31 @@ def _columns(robot: RobotModel, **vectors) -> tuple[torch.Size, list[torch.Tenso
     """Check [..., n] inputs, broadcast them, and return them batch-last as [n, M]."""
     checked = [check_vector(robot, name, value, robot.nq) for name, value in vectors.items()]
     batch = torch.broadcast_shapes(*(v.shape[:-1] for v in checked))
-    return batch, [v.expand(*batch, robot.nq).reshape(-1, robot.nq).T for v in checked]
+    # Contiguous rows: every later operation streams over the batch.
+    return batch, [v.expand(*batch, robot.nq).reshape(-1, robot.nq).T.contiguous() for v in checked]
 
 
 def _rows(columns: torch.Tensor, batch: torch.Size, *trailing: int) -> torch.Tensor:
     """Batch-last [..., M] back to batch-first [*batch, ...]."""
     return columns.movedim(-1, 0).reshape(*batch, *trailing)
+
+
+# Working sets beyond the 2 MB per-core L2 cache slow every pass over memory, so large batches are
+# processed in slices (measured on the 2-core CPU: forward dynamics at B = 8192 1.8 us/state in
+# slices of 4096 against 2.4 us whole; derivatives 12 us in slices of 2048 against 19.6 us).
+FORWARD_CHUNK = 4096
+DERIVATIVE_CHUNK = 2048
+
+
+def _in_chunks(function, size: int, *columns: torch.Tensor):
+    """Apply a batch-last function to slices of at most ``size`` states and join the results."""
+    batch = columns[0].shape[-1]
+    if batch <= size:
+        return function(*columns)
+    pieces = [function(*(c[..., start : start + size] for c in columns)) for start in range(0, batch, size)]
+    if isinstance(pieces[0], torch.Tensor):
+        return torch.cat(pieces, -1)
+    return tuple(torch.cat(parts, -1) for parts in zip(*pieces))
 
 
 # All internal functions below are batch-last: q, qd, qdd, tau are [n, M]; spatial vectors [6, M].
@@ -115,7 +134,9 @@ def _inverse_dynamics(k, q, qd, qdd):
 def rnea(robot: RobotModel, q, qd, qdd) -> torch.Tensor:
     """Inverse dynamics tau = M(q) qdd + b(q, qd), [...] x [n] -> [..., n]."""
     batch, (q, qd, qdd) = _columns(robot, q=q, qd=qd, qdd=qdd)
-    return _rows(_inverse_dynamics(constants(robot), q, qd, qdd), batch, robot.nq)
+    k = constants(robot)
+    tau = _in_chunks(lambda *c: _inverse_dynamics(k, *c), FORWARD_CHUNK, q, qd, qdd)
+    return _rows(tau, batch, robot.nq)
 
 
 def bias_forces(robot: RobotModel, q, qd) -> torch.Tensor:
@@ -249,7 +270,9 @@ def _forward_dynamics(k, q, qd, tau):
 def forward_dynamics(robot: RobotModel, q, qd, tau) -> torch.Tensor:
     """qdd = M(q)^-1 (tau - b(q, qd)), [..., n] -> [..., n]."""
     batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
-    return _rows(_forward_dynamics(constants(robot), q, qd, tau)[0], batch, robot.nq)
+    k = constants(robot)
+    qdd = _in_chunks(lambda *c: _forward_dynamics(k, *c)[0], FORWARD_CHUNK, q, qd, tau)
+    return _rows(qdd, batch, robot.nq)
 
 
 def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
@@ -311,13 +334,18 @@ def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
 def rnea_derivatives(robot: RobotModel, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
     """Partial derivatives of inverse dynamics: (d tau/dq, d tau/dqd), each [..., n, n]."""
     batch, (q, qd, qdd) = _columns(robot, q=q, qd=qd, qdd=qdd)
-    d_q, d_qd = _rnea_partials(constants(robot), q, qd, qdd)
+    k = constants(robot)
+    d_q, d_qd = _in_chunks(lambda *c: _rnea_partials(k, *c), DERIVATIVE_CHUNK, q, qd, qdd)
     n = robot.nq
     return _rows(d_q, batch, n, n), _rows(d_qd, batch, n, n)
 
 
 def _forward_dynamics_partials(k, q, qd, tau):
-    """qdd [n, M] and d qdd/dq, d qdd/dqd, d qdd/dtau = M^-1, each [n, n, M]."""
+    """qdd [n, M] and d qdd/dq, d qdd/dqd, d qdd/dtau = M^-1, each [n, n, M] (in cache-sized slices)."""
+    return _in_chunks(lambda *c: _forward_dynamics_partials_slice(k, *c), DERIVATIVE_CHUNK, q, qd, tau)
+
+
+def _forward_dynamics_partials_slice(k, q, qd, tau):
     n = q.shape[0]
     qdd, factor = _forward_dynamics(k, q, qd, tau)
     d_q, d_qd = _rnea_partials(k, q, qd, qdd)
@@ -350,15 +378,16 @@ def _state_and_control(robot: RobotModel, x, u, dt):
         batch = torch.broadcast_shapes(batch, dt.shape)
     except RuntimeError:
         raise DynamicsInputError(f"dt of shape {list(dt.shape)} does not broadcast to the batch {list(batch)}") from None
-    x = x.expand(*batch, robot.nx).reshape(-1, robot.nx).T
-    u = u.expand(*batch, robot.nu).reshape(-1, robot.nu).T
+    x = x.expand(*batch, robot.nx).reshape(-1, robot.nx).T.contiguous()
+    u = u.expand(*batch, robot.nu).reshape(-1, robot.nu).T.contiguous()
     return batch, x, u, dt.expand(batch).reshape(-1)
 
 
 def _state_derivative(k, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """xdot = (qd, qdd), [2n, M]."""
     n = u.shape[0]
-    return torch.cat((x[n:], _forward_dynamics(k, x[:n], x[n:], u)[0]))
+    qdd = _in_chunks(lambda q, qd, tau: _forward_dynamics(k, q, qd, tau)[0], FORWARD_CHUNK, x[:n], x[n:], u)
+    return torch.cat((x[n:], qdd))
 
 
 def _stage_jacobian(k, x: torch.Tensor, u: torch.Tensor):
@@ -381,7 +410,7 @@ def _with_control_rows(bottom: torch.Tensor, stage: torch.Tensor) -> torch.Tenso
     return stage + torch.cat((torch.zeros_like(stage[:, :, : 2 * n]), control), -1)
 
 
-STACKED_STAGES_MAX_BATCH = 8192  # states; above it one call per stage is faster (memory traffic)
+STACKED_STAGES_MAX_BATCH = 2048  # states; above it one call per stage is faster (memory traffic)
 
 
 def rk4_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
@@ -442,7 +471,7 @@ def euler_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
     """Semi-implicit Euler: qd' = qd + dt qdd(x, u), q' = q + dt qd'."""
     batch, x, u, dt = _state_and_control(robot, x, u, dt)
     n = robot.nq
-    qd_next = x[n:] + dt * _forward_dynamics(constants(robot), x[:n], x[n:], u)[0]
+    qd_next = x[n:] + dt * _state_derivative(constants(robot), x, u)[n:]
     return _rows(torch.cat((x[:n] + dt * qd_next, qd_next)), batch, robot.nx)
 
 
