@@ -240,12 +240,21 @@ def test_bad_inputs_name_the_expected_shape(robot):
 
 def test_small_and_large_batch_code_paths_agree(robot, random_states, monkeypatch):
     """Small batches factor M(q) with LAPACK and stack the RK4 stages into one derivative call; large
-    ones factor entry-wise and take the stages one by one. Both must give the same answer."""
+    ones factor entry-wise, take the stages one by one and work in cache-sized slices (here uneven:
+    50 + 50 + 28 states). Both must give the same answer."""
     q, qd, _, tau = random_states
     x = torch.cat([q, qd], -1)
-    lapack = dynamics.forward_dynamics_derivatives(robot, q, qd, tau), dynamics.rk4_jacobians(robot, x, tau, 0.01)
+
+    def evaluate():
+        return (dynamics.forward_dynamics_derivatives(robot, q, qd, tau), dynamics.rk4_jacobians(robot, x, tau, 0.01),
+                dynamics.forward_dynamics(robot, q, qd, tau), dynamics.rnea(robot, q, qd, tau),
+                dynamics.rnea_derivatives(robot, q, qd, tau), dynamics.euler_step(robot, x, tau, 0.01))
+
+    small_batch_paths = evaluate()
     monkeypatch.setattr(dynamics, "LAPACK_MAX_BATCH", 0)
     monkeypatch.setattr(dynamics, "STACKED_STAGES_MAX_BATCH", 0)
-    vectorised = dynamics.forward_dynamics_derivatives(robot, q, qd, tau), dynamics.rk4_jacobians(robot, x, tau, 0.01)
-    for a, b in zip(torch.utils._pytree.tree_leaves(lapack), torch.utils._pytree.tree_leaves(vectorised)):
+    monkeypatch.setattr(dynamics, "FORWARD_CHUNK", 50)
+    monkeypatch.setattr(dynamics, "DERIVATIVE_CHUNK", 50)
+    large_batch_paths = evaluate()
+    for a, b in zip(torch.utils._pytree.tree_leaves(small_batch_paths), torch.utils._pytree.tree_leaves(large_batch_paths)):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
