@@ -22,11 +22,11 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 * ``euler_step`` / ``euler_jacobians`` -- semi-implicit Euler (``qd' = qd + dt qdd``,
   ``q' = q + dt qd'``), Crocoddyl's Euler scheme.
 
-The derivative method was chosen by measurement (docs/dynamics.md): autograd (``vmap(jacrev)``)
-and forward-mode ``jvp`` cost milliseconds per knot, central finite differences folded into the
-batch about 30 dynamics evaluations per stage; the analytic tangent recursion costs about as much
-as 3-4 dynamics evaluations per direction-block and is exact. Every function here is also
-differentiable by autograd (no in-place updates of autograd inputs).
+The derivative method was chosen by measurement (docs/dynamics.md; B = 64 knots, 2-core CPU): exact
+analytic RK4 Jacobians 208 us per knot, central differences folded into the batch 400 us,
+``vmap(jacrev(rk4_step))`` 1838 us, ``vmap(jacfwd(rk4_step))`` 3066 us; the analytic ones are also
+exact to round-off. Every function here is differentiable by autograd and ``torch.func`` (no
+in-place updates of autograd inputs).
 """
 
 from __future__ import annotations
