@@ -1,0 +1,59 @@
+"""Run a planner sweep: ``python experiments/sweep.py CONFIG.yaml [--workers N] [--out DIR]``.
+
+Plans every point of the sweep config not complete yet in ``--workers`` processes (spawned, one torch
+thread each; or on a Ray / Dask cluster with ``--backend``), with a progress bar on stderr, one run folder
+per point under ``OUT/runs/``, and writes the table ``OUT/table.parquet`` / ``OUT/table.csv``. Interrupted
+and restarted, it skips the points already complete. See docs/sweeps.md and ``sydebo.sweep``.
+Exit status: 0 when every point is solved, 1 when some are not (their errors are in the table),
+2 for a bad config or arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+from sydebo.sweep import BACKENDS, SweepConfig, SweepError, pending_points, run_sweep  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("config", help="sweep config YAML (experiments/configs/)")
+    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--out", help="output folder (default: the config's 'out')")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default), ray or dask")
+    parser.add_argument("--address", help="the Ray / Dask cluster's address (default: start a local one)")
+    parser.add_argument("--retry-failed", action="store_true", help="run the points recorded with status 'error' again")
+    args = parser.parse_args(argv)
+    try:
+        config = SweepConfig.load(args.config)
+        total = len(config.points())
+        pending = len(pending_points(config, args.out, args.retry_failed))
+        out = Path(args.out or config.out)
+        with tqdm(total=total, initial=total - pending, desc=config.name, unit=" points", file=sys.stderr,
+                  dynamic_ncols=True) as bar:
+            def progress(row: dict) -> None:
+                bar.update(1)
+                if row["status"] != "solved":
+                    bar.write(f"{row['name']}: {row['status']}: {row['error'].splitlines()[0] if row['error'] else ''}",
+                              file=sys.stderr)
+
+            table = run_sweep(config, workers=args.workers, out=args.out, backend=args.backend, address=args.address,
+                              retry_failed=args.retry_failed, progress=progress)
+    except SweepError as error:
+        print(f"sweep: {error}", file=sys.stderr)
+        return 2
+    columns = ["name", "status", "n_actions", "total_cost", "nodes_expanded", "to_calls", "time_total"]
+    print(table[columns].to_string(index=False))
+    print(f"{total} points ({total - pending} already complete), {int(table['solved'].sum())} solved; "
+          f"table written to {(out / 'table.parquet').resolve()}")
+    return 0 if table["solved"].all() else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

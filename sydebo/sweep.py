@@ -1,0 +1,419 @@
+"""Parameter sweeps of the planner: YAML-configured grids of points, run in parallel processes (or on a
+Ray / Dask cluster), one run folder per point, resumable, collected into one pandas table.
+
+    SweepConfig.load("experiments/configs/scalability_smoke.yaml")
+      -> points(): the union over the config's grids of the Cartesian product of their axes
+         (objects, group_size, decompose, seed, scene_seed); each `Point` has a stable id (a hash of
+         its parameters, the resolved planner settings and, for a scene file, the file's content)
+      -> run_sweep(config, workers=2): every point not complete yet is planned by `run_point` in a
+         worker process (spawn, one torch thread) into ``OUT/runs/<name>/`` (``point.json``, the plan's
+         run folder via ``Plan.save``, ``plan.json``, ``error.txt`` on an exception) and marked complete by
+         ``result.json`` (its table row), written atomically and last
+      -> collect(config): ``OUT/table.parquet`` and ``OUT/table.csv``, one row per point, in point order
+
+A point that raises, or whose plan is not solved, is complete with its status and error recorded; it
+never stops the sweep. A point interrupted mid-run has no ``result.json``: the next run of the sweep
+clears its folder and plans it again, and skips every complete one. See docs/sweeps.md.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import dataclasses
+import hashlib
+import itertools
+import json
+import multiprocessing
+import os
+import shutil
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import pandas as pd
+import yaml
+
+from sydebo.planner import PlannerConfig, PlannerConfigError
+from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_conveyor_scene, load_scene
+
+GENERATORS = {"generated_clutter": generate_clutter_scene, "generated_conveyor": generate_conveyor_scene}
+BUILT_IN_SCENES = ("clutter", "conveyor")
+AXES = ("objects", "group_size", "decompose", "seed", "scene_seed")
+BACKENDS = ("local", "ray", "dask")
+RESULT_FILE = "result.json"  # the completion marker: the point's table row, written atomically, last
+POINT_FILE = "point.json"
+PLAN_FILE = "plan.json"
+ERROR_FILE = "error.txt"
+TABLE_FILE, TABLE_CSV = "table.parquet", "table.csv"
+# The table's statistics and timing columns (sydebo.planner `Plan.stats`, `Plan.timings`).
+STAT_KEYS = ("nodes_expanded", "nodes_generated", "edges_pruned", "to_calls", "stage1_ddp_calls", "stage1_problems",
+             "stage2_admm_calls", "refinement_calls", "searches")
+TIMING_PHASES = ("query", "stage1_ddp", "stage2_admm", "lookahead", "search", "total")
+_TOP_KEYS = {"name", "scenario", "planner", "planner_overrides", "out", "grids", *AXES}
+
+
+class SweepError(ValueError):
+    """A sweep configuration that cannot be run (unknown key, bad value, missing file, backend)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# configuration
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """One grid of a sweep: the values of each axis (the points are their Cartesian product).
+    ``objects``, ``group_size`` and ``scene_seed`` are None for a fixed scene (built-in or file)."""
+
+    objects: tuple[int | None, ...]
+    group_size: tuple[int | None, ...]
+    decompose: tuple[bool, ...]
+    seed: tuple[int, ...]
+    scene_seed: tuple[int | None, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One planner run of a sweep. ``scene_file`` / ``scene_digest``: the scene YAML and a hash of its
+    content (fixed scenes); ``planner``: the resolved `PlannerConfig` as a mapping."""
+
+    scenario: str
+    objects: int | None
+    group_size: int | None
+    decompose: bool
+    seed: int
+    scene_seed: int | None
+    planner: Mapping[str, Any]
+    scene_file: str | None = None
+    scene_digest: str | None = None
+
+    @property
+    def id(self) -> str:
+        """12 hex digits of the SHA-256 of every parameter (the scene file by content, not by path)."""
+        fields = {k: v for k, v in dataclasses.asdict(self).items() if k != "scene_file"}
+        return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+    @property
+    def name(self) -> str:
+        """The run folder's name: the readable parameters and the id."""
+        parts = [self.scenario if self.scene_file is None else Path(self.scene_file).stem]
+        if self.objects is not None:
+            parts += [f"n{self.objects}", f"g{self.group_size}", f"ss{self.scene_seed}"]
+        parts += ["dec" if self.decompose else "mono", f"s{self.seed}", self.id]
+        return "-".join(parts)
+
+    def params(self) -> dict[str, Any]:
+        """The point's table columns: id, name and the axis values."""
+        return {"id": self.id, "name": self.name, "scenario": self.scenario,
+                **{axis: getattr(self, axis) for axis in AXES}}
+
+    def scene(self) -> Scene:
+        if self.scene_file is not None:
+            return load_scene(self.scene_file)
+        return GENERATORS[self.scenario](self.objects, seed=self.scene_seed, group_size=self.group_size)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """A sweep (YAML, docs/sweeps.md): ``scenario`` (``generated_clutter``, ``generated_conveyor``,
+    ``clutter``, ``conveyor`` or a scene YAML path), its ``grids``, the resolved ``planner`` settings,
+    the output folder ``out`` and the YAML file it came from (``source``, None when built in code)."""
+
+    name: str
+    scenario: str
+    grids: tuple[Grid, ...]
+    planner: PlannerConfig
+    out: Path
+    scene_file: Path | None = None
+    source: Path | None = None
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path = ".", source: Path | None = None) -> "SweepConfig":
+        """A sweep from its YAML mapping; relative ``planner`` and scene paths are read from ``base_dir``
+        (the config file's folder), ``out`` from the working directory."""
+        where = f"{source}: " if source else ""
+        if not isinstance(data, Mapping):
+            raise SweepError(f"{where}a sweep config must be a mapping, got {type(data).__name__}")
+        unknown = sorted(set(data) - _TOP_KEYS)
+        if unknown:
+            raise SweepError(f"{where}unknown sweep config keys {unknown}; known: {sorted(_TOP_KEYS)}")
+        for key in ("name", "scenario", "out"):
+            if not isinstance(data.get(key), str) or not data[key]:
+                raise SweepError(f"{where}'{key}' is required and must be a non-empty string, got {data.get(key)!r}")
+        base_dir = Path(base_dir)
+        scenario, scene_file = data["scenario"], None
+        if scenario in BUILT_IN_SCENES:
+            scene_file = SCENES_DIR / f"{scenario}.yaml"
+        elif scenario not in GENERATORS:
+            scene_file = base_dir / scenario
+            if not scene_file.is_file():
+                raise SweepError(f"{where}scenario {scenario!r} is not one of {sorted(GENERATORS) + list(BUILT_IN_SCENES)} "
+                                 f"and not a scene file ({scene_file} does not exist)")
+        planner = _planner_config(data.get("planner"), data.get("planner_overrides"), base_dir, where)
+        defaults = {axis: data[axis] for axis in AXES if axis in data}
+        grids_data = data.get("grids", [{}])
+        if not isinstance(grids_data, list) or not grids_data:
+            raise SweepError(f"{where}'grids' must be a non-empty list of axis mappings, got {grids_data!r}")
+        grids = tuple(_grid({**defaults, **_mapping(g, f"{where}grids[{i}]")}, scene_file is None, f"{where}grids[{i}]")
+                      for i, g in enumerate(grids_data))
+        return cls(name=data["name"], scenario=scenario, grids=grids, planner=planner, out=Path(data["out"]),
+                   scene_file=scene_file, source=source)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "SweepConfig":
+        path = Path(path)
+        if not path.is_file():
+            raise SweepError(f"sweep config {path} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as error:
+            raise SweepError(f"{path}: not valid YAML: {error}") from None
+        return cls.from_dict(data, base_dir=path.parent, source=path)
+
+    def points(self) -> list[Point]:
+        """Every point of every grid, in grid and axis order, each once."""
+        planner = self.planner.to_dict()
+        digest = hashlib.sha256(self.scene_file.read_bytes()).hexdigest()[:16] if self.scene_file else None
+        points: dict[str, Point] = {}
+        for grid in self.grids:
+            for values in itertools.product(*(getattr(grid, axis) for axis in AXES)):
+                point = Point(scenario=self.scenario, planner=planner, scene_digest=digest,
+                              scene_file=None if self.scene_file is None else str(self.scene_file),
+                              **dict(zip(AXES, values)))
+                points.setdefault(point.id, point)
+        return list(points.values())
+
+
+def _mapping(value: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise SweepError(f"{where} must be a mapping, got {value!r}")
+    return value
+
+
+def _merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``overrides`` over ``base``, nested mappings merged key by key."""
+    merged = dict(base)
+    for key, value in overrides.items():
+        merged[key] = _merge(merged[key], value) if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping) else value
+    return merged
+
+
+def _planner_config(planner: Any, overrides: Any, base_dir: Path, where: str) -> PlannerConfig:
+    if planner is None:
+        settings: Mapping[str, Any] = {}
+    elif isinstance(planner, str):
+        path = base_dir / planner
+        if not path.is_file():
+            raise SweepError(f"{where}planner config {path} does not exist")
+        settings = yaml.safe_load(path.read_text()) or {}
+    else:
+        settings = _mapping(planner, f"{where}'planner' (a planner config path or mapping)")
+    settings = _merge(settings, _mapping(overrides or {}, f"{where}'planner_overrides'"))
+    try:
+        return PlannerConfig.from_dict(settings)
+    except PlannerConfigError as error:
+        raise SweepError(f"{where}planner settings: {error}") from None
+
+
+def _axis(values: Any, kind: type, name: str, where: str) -> tuple:
+    values = tuple(values) if isinstance(values, list) else (values,)
+    if not values:
+        raise SweepError(f"{where}: axis '{name}' is empty")
+    for value in values:
+        ok = isinstance(value, bool) if kind is bool else isinstance(value, int) and not isinstance(value, bool)
+        if not ok or (kind is int and name in ("objects", "group_size") and value < 1):
+            expected = "true/false" if kind is bool else ("positive integers" if name in ("objects", "group_size") else "integers")
+            raise SweepError(f"{where}: axis '{name}' must hold {expected}, got {value!r}")
+    return values
+
+
+def _grid(data: Mapping[str, Any], generated: bool, where: str) -> Grid:
+    unknown = sorted(set(data) - set(AXES))
+    if unknown:
+        raise SweepError(f"{where}: unknown axes {unknown}; known: {list(AXES)}")
+    scene_axes = ("objects", "group_size", "scene_seed")
+    if generated:
+        if "objects" not in data:
+            raise SweepError(f"{where}: a generated scenario needs the axis 'objects' (object counts)")
+        scene_values = {"objects": _axis(data["objects"], int, "objects", where),
+                        "group_size": _axis(data.get("group_size", 1), int, "group_size", where),
+                        "scene_seed": _axis(data.get("scene_seed", 0), int, "scene_seed", where)}
+    else:
+        given = sorted(set(scene_axes) & set(data))
+        if given:
+            raise SweepError(f"{where}: axes {given} only apply to generated scenarios, not a fixed scene")
+        scene_values = {axis: (None,) for axis in scene_axes}
+    return Grid(decompose=_axis(data.get("decompose", True), bool, "decompose", where),
+                seed=_axis(data.get("seed", 0), int, "seed", where), **scene_values)
+
+
+# ------------------------------------------------------------------------------------------------
+# one point
+# ------------------------------------------------------------------------------------------------
+def _write_json_atomic(path: Path, value: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as stream:
+        json.dump(value, stream, indent=2, default=str)
+        stream.flush()
+        os.fsync(stream.fileno())
+    os.replace(tmp, path)
+
+
+def _empty_row(point: Point, run_dir: Path) -> dict[str, Any]:
+    row: dict[str, Any] = {**point.params(), "status": "pending", "solved": False, "error": "", "n_actions": 0,
+                           "n_subtasks": 0, "total_cost": float("nan"), "search_cost": float("nan")}
+    row.update({key: None for key in STAT_KEYS})
+    row.update({f"time_{phase}": float("nan") for phase in TIMING_PHASES})
+    row.update(wall_time=float("nan"), run_dir=str(run_dir))
+    return row
+
+
+def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
+    """Plan one point into ``run_dir`` (cleared first) and return its table row, also written, last and
+    atomically, as ``run_dir/result.json``. Exceptions are recorded (``status`` "error", the message in
+    ``error``, the traceback in ``error.txt``), not raised. Sets torch to one thread (the worker's)."""
+    import torch
+
+    from sydebo.planner import plan
+
+    torch.set_num_threads(1)
+    run_dir = Path(run_dir)
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    _write_json_atomic(run_dir / POINT_FILE, {**point.params(), **dataclasses.asdict(point)})
+    row = _empty_row(point, run_dir)
+    started = time.perf_counter()
+    try:
+        result = plan(point.scene(), decompose=point.decompose, seed=point.seed,
+                      config=PlannerConfig.from_dict(point.planner))
+        if result.segments:
+            result.save(run_dir, overwrite=True)
+        (run_dir / PLAN_FILE).write_text(json.dumps(result.summary(), indent=2, default=str) + "\n")
+        row.update(status=result.status, solved=result.solved, error="" if result.solved else result.explain(),
+                   n_actions=len(result.actions), n_subtasks=len(result.subtasks), total_cost=result.total_cost,
+                   search_cost=result.search_cost)
+        row.update({key: result.stats.get(key) for key in STAT_KEYS})
+        row.update({f"time_{phase}": result.timings.get(phase, float("nan")) for phase in TIMING_PHASES})
+    except Exception as error:  # a failing point is recorded, never raised: the sweep goes on
+        row.update(status="error", error=f"{type(error).__name__}: {error}")
+        (run_dir / ERROR_FILE).write_text(traceback.format_exc())
+    row["wall_time"] = time.perf_counter() - started
+    _write_json_atomic(run_dir / RESULT_FILE, row)
+    return row
+
+
+# ------------------------------------------------------------------------------------------------
+# the sweep
+# ------------------------------------------------------------------------------------------------
+def run_dir(config: SweepConfig, point: Point, out: str | Path | None = None) -> Path:
+    return Path(out if out is not None else config.out) / "runs" / point.name
+
+
+def read_result(directory: str | Path) -> dict[str, Any] | None:
+    """A point folder's row, or None when the point is not complete (no ``result.json``)."""
+    path = Path(directory) / RESULT_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def pending_points(config: SweepConfig, out: str | Path | None = None, retry_failed: bool = False) -> list[Point]:
+    """The points still to run: those without a completion marker (and, with ``retry_failed``, those
+    recorded with status "error")."""
+    pending = []
+    for point in config.points():
+        row = read_result(run_dir(config, point, out))
+        if row is None or (retry_failed and row["status"] == "error"):
+            pending.append(point)
+    return pending
+
+
+@contextlib.contextmanager
+def _submitter(backend: str, workers: int, address: str | None) -> Iterator[Callable[[Point, Path], concurrent.futures.Future]]:
+    """``submit(point, run_dir) -> Future`` of `run_point` on the backend."""
+    if backend == "local":
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            yield lambda point, directory: pool.submit(run_point, point, str(directory))
+    elif backend == "dask":
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise SweepError("backend 'dask' needs dask.distributed, which is not installed "
+                             "(pip install 'dask[distributed]'), or use the default local backend") from None
+        client = Client(address) if address else Client(n_workers=workers, threads_per_worker=1)
+        try:
+            executor = client.get_executor()
+            yield lambda point, directory: executor.submit(run_point, point, str(directory))
+        finally:
+            client.close()
+    elif backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise SweepError("backend 'ray' needs ray, which is not installed (pip install ray), "
+                             "or use the default local backend") from None
+        if address:
+            ray.init(address=address)
+        else:
+            ray.init(num_cpus=workers)
+        try:
+            remote = ray.remote(num_cpus=1)(run_point)
+            yield lambda point, directory: remote.remote(point, str(directory)).future()
+        finally:
+            ray.shutdown()
+    else:
+        raise SweepError(f"unknown backend {backend!r}; known: {list(BACKENDS)}")
+
+
+def run_sweep(config: SweepConfig, workers: int = 2, out: str | Path | None = None, backend: str = "local",
+              address: str | None = None, retry_failed: bool = False,
+              progress: Callable[[dict[str, Any]], None] | None = None) -> pd.DataFrame:
+    """Run every pending point (`pending_points`) on ``workers`` processes of ``backend`` (``local``:
+    spawned processes; ``ray`` / ``dask``: a cluster at ``address``, or a local one, if installed; the
+    output folder must then be shared with the cluster's workers), call ``progress(row)`` as each
+    finishes, then write and return the table (`collect`). ``out`` overrides the config's folder."""
+    if not isinstance(workers, int) or workers < 1:
+        raise SweepError(f"workers must be a positive integer, got {workers!r}")
+    if backend not in BACKENDS:
+        raise SweepError(f"unknown backend {backend!r}; known: {list(BACKENDS)}")
+    pending = pending_points(config, out, retry_failed)
+    if pending:
+        with _submitter(backend, workers, address) as submit:
+            futures = {submit(point, run_dir(config, point, out)): point for point in pending}
+            for future in concurrent.futures.as_completed(futures):
+                point = futures[future]
+                try:
+                    row = future.result()
+                except Exception as error:  # the worker itself died (killed, out of memory)
+                    row = _empty_row(point, run_dir(config, point, out))
+                    row.update(status="error", error=f"worker failed: {type(error).__name__}: {error}")
+                    directory = run_dir(config, point, out)
+                    directory.mkdir(parents=True, exist_ok=True)
+                    _write_json_atomic(directory / RESULT_FILE, row)
+                if progress is not None:
+                    progress(row)
+    return collect(config, out)
+
+
+def collect(config: SweepConfig, out: str | Path | None = None) -> pd.DataFrame:
+    """One row per point in point order (points not run yet: status "pending"), written to
+    ``OUT/table.parquet`` and ``OUT/table.csv``."""
+    rows = []
+    for point in config.points():
+        directory = run_dir(config, point, out)
+        rows.append(read_result(directory) or _empty_row(point, directory))
+    table = pd.DataFrame(rows)
+    for column in ("objects", "group_size", "scene_seed", *STAT_KEYS):
+        table[column] = table[column].astype("Int64")
+    folder = Path(out if out is not None else config.out)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, write in ((TABLE_FILE, table.to_parquet), (TABLE_CSV, table.to_csv)):
+        tmp = folder / f".{name}.tmp"
+        write(tmp, index=False)
+        os.replace(tmp, folder / name)
+    return table
+
+
+__all__ = ["AXES", "BACKENDS", "Grid", "Point", "SweepConfig", "SweepError", "collect", "pending_points",
+           "read_result", "run_dir", "run_point", "run_sweep"]

@@ -1,0 +1,180 @@
+"""Sweeps (sydebo.sweep, experiments/sweep.py): the smoke sweep's table against its run folders, resume
+after a kill, failing points recorded, clear config errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sydebo.planner import Plan
+from sydebo.sweep import RESULT_FILE, SweepConfig, SweepError, read_result, run_dir, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "experiments" / "configs"
+SMOKE = CONFIGS / "scalability_smoke.yaml"
+SCRIPT = ROOT / "experiments" / "sweep.py"
+# Columns that differ between two runs of the same point (clocks, folders).
+VOLATILE = ["run_dir", "wall_time"]
+
+
+def _stable(table: pd.DataFrame) -> pd.DataFrame:
+    return table.drop(columns=VOLATILE + [c for c in table if c.startswith("time_")])
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """The smoke sweep run once, uninterrupted, on 2 worker processes."""
+    out = tmp_path_factory.mktemp("smoke")
+    config = SweepConfig.load(SMOKE)
+    rows = []
+    table = run_sweep(config, workers=2, out=out, progress=rows.append)
+    return config, out, table, rows
+
+
+def test_smoke_table_matches_run_folders(smoke):
+    config, out, table, rows = smoke
+    points = config.points()
+    assert [(p.objects, p.decompose) for p in points] == [(1, True), (2, True), (1, False)]
+    assert len(rows) == 3 and list(table["id"]) == [p.id for p in points]
+    assert table["id"].is_unique and list(table["status"]) == ["solved"] * 3
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "table.parquet"), table)
+    assert len(pd.read_csv(out / "table.csv")) == 3
+    for point, row in zip(points, table.to_dict("records")):
+        folder = run_dir(config, point, out)
+        assert Path(row["run_dir"]) == folder and read_result(folder)["id"] == point.id
+        plan = Plan.load(folder)
+        assert plan.solved and row["n_actions"] == len(plan.actions) == 4 * point.objects
+        assert row["total_cost"] == pytest.approx(plan.total_cost, rel=1e-12)
+        assert row["nodes_expanded"] == plan.stats["nodes_expanded"] and row["to_calls"] == plan.stats["to_calls"]
+        assert row["to_calls"] == plan.stats["stage1_ddp_calls"] > 0 and row["stage2_admm_calls"] == 0  # stage 1 only
+        assert row["n_subtasks"] == (point.objects if point.decompose else 1)
+        for phase in ("query", "stage1_ddp", "search", "total"):
+            assert row[f"time_{phase}"] == pytest.approx(plan.timings[phase]) and row[f"time_{phase}"] >= 0
+        assert len(pd.read_parquet(folder / "summary.parquet")) == row["n_actions"]
+        assert json.loads((folder / "point.json").read_text())["decompose"] == point.decompose
+    # one box: decomposition and the monolithic search find the same plan
+    assert table.loc[0, "total_cost"] == pytest.approx(table.loc[2, "total_cost"])
+    assert [p.id for p in SweepConfig.load(SMOKE).points()] == [p.id for p in points]  # stable ids
+
+
+def test_complete_sweep_is_skipped(smoke):
+    config, out, table, _ = smoke
+    stamps = {p.id: (run_dir(config, p, out) / RESULT_FILE).stat().st_mtime_ns for p in config.points()}
+    rows = []
+    again = run_sweep(config, workers=2, out=out, progress=rows.append)
+    assert rows == []
+    assert stamps == {p.id: (run_dir(config, p, out) / RESULT_FILE).stat().st_mtime_ns for p in config.points()}
+    pd.testing.assert_frame_equal(again, table)
+
+
+def test_resume_after_kill_gives_the_same_table(smoke, tmp_path):
+    config, _, table, _ = smoke
+    out = tmp_path / "resumed"
+    command = [sys.executable, str(SCRIPT), str(SMOKE), "--workers", "1", "--out", str(out)]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob(f"runs/*/{RESULT_FILE}")):
+            assert process.poll() is None and time.monotonic() < deadline, "the sweep ended before a point completed"
+            time.sleep(0.05)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)  # the script and its worker process (its own session)
+        process.wait()
+    done = {p.id: (run_dir(config, p, out) / RESULT_FILE).stat().st_mtime_ns
+            for p in config.points() if read_result(run_dir(config, p, out))}
+    assert 1 <= len(done) < 3
+    finished = subprocess.run(command[:4] + ["2"] + command[5:], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr
+    assert f"3 points ({len(done)} already complete), 3 solved" in finished.stdout
+    again = {p.id: (run_dir(config, p, out) / RESULT_FILE).stat().st_mtime_ns for p in config.points() if p.id in done}
+    assert again == done  # the points complete before the kill were not run again
+    pd.testing.assert_frame_equal(_stable(pd.read_parquet(out / "table.parquet")), _stable(table))
+
+
+def test_failing_points_are_recorded_not_raised(tmp_path):
+    # group_size 3 is not a conveyor layout (generate_conveyor_scene raises); node budget 1 leaves the other unsolved
+    config = SweepConfig.from_dict({"name": "failing", "scenario": "generated_conveyor", "out": str(tmp_path),
+                                    "planner": "planner_quick.yaml", "objects": 1,
+                                    "planner_overrides": {"refine": False, "search": {"node_budget": 1}},
+                                    "grids": [{"group_size": 3}, {"group_size": 1}]}, base_dir=CONFIGS)
+    table = run_sweep(config, workers=2)
+    raised, unsolved = table.to_dict("records")
+    assert raised["status"] == "error" and not raised["solved"]
+    assert raised["error"] == "ValueError: a 0.4 m belt fits at most two boxes side by side"
+    assert "generate_conveyor_scene" in (Path(raised["run_dir"]) / "error.txt").read_text()
+    assert unsolved["status"] == "node_budget" and not unsolved["solved"] and unsolved["n_actions"] == 0
+    assert "node budget spent" in unsolved["error"] and unsolved["nodes_expanded"] == 1
+    assert not (Path(unsolved["run_dir"]) / "run.mcap").exists()  # nothing to record, the report is in plan.json
+    assert json.loads((Path(unsolved["run_dir"]) / "plan.json").read_text())["status"] == "node_budget"
+    recorded = [read_result(directory) for directory in table["run_dir"]]
+    assert [(r["status"], r["error"]) for r in recorded] == list(zip(table["status"], table["error"]))
+
+
+BASE = {"name": "bad", "scenario": "generated_clutter", "out": "unused", "objects": [1]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"objcts": [1]}, r"unknown sweep config keys \['objcts'\]"),
+    ({"scenario": "kitchen"}, r"scenario 'kitchen' is not one of .* and not a scene file"),
+    ({"objects": None}, r"grids\[0\]: a generated scenario needs the axis 'objects'"),
+    ({"objects": [1, None]}, r"axis 'objects' must hold positive integers, got None"),
+    ({"objects": [0, 2]}, r"axis 'objects' must hold positive integers, got 0"),
+    ({"decompose": ["yes"]}, r"axis 'decompose' must hold true/false, got 'yes'"),
+    ({"grids": [{"seeds": [1]}]}, r"grids\[0\]: unknown axes \['seeds'\]"),
+    ({"grids": []}, r"'grids' must be a non-empty list"),
+    ({"name": None}, r"'name' is required"),
+    ({"planner": "missing.yaml"}, r"planner config .*missing.yaml does not exist"),
+    ({"planner_overrides": {"dtt": 0.1}}, r"planner settings: unknown planner config keys \['dtt'\]"),
+    ({"planner_overrides": {"dt": -1}}, r"planner settings: dt must be a positive number"),
+    ({"scenario": "clutter"}, r"axes \['objects'\] only apply to generated scenarios"),
+])
+def test_bad_configs_are_clear(change, message):
+    data = {k: v for k, v in {**BASE, **change}.items() if v is not None}  # None: the key left out
+    with pytest.raises(SweepError, match=message):
+        SweepConfig.from_dict(data, base_dir=CONFIGS)
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(SweepError, match="does not exist"):
+        SweepConfig.load(tmp_path / "none.yaml")
+    (tmp_path / "broken.yaml").write_text("name: [unclosed\n")
+    with pytest.raises(SweepError, match="not valid YAML"):
+        SweepConfig.load(tmp_path / "broken.yaml")
+    bad = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "broken.yaml")], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.startswith("sweep: ") and "not valid YAML" in bad.stderr
+
+
+def test_fixed_scene_points_and_paper_config():
+    config = SweepConfig.from_dict({"name": "clutter", "scenario": "clutter", "out": "unused",
+                                    "seed": [0, 1], "decompose": [True, False]})
+    points = config.points()
+    assert len(points) == 4 and len({p.id for p in points}) == 4 and all(p.objects is None for p in points)
+    assert points[0].scene().name == "clutter" and points[0].name.startswith("clutter-dec-s0-")
+    paper = SweepConfig.load(CONFIGS / "scalability.yaml")
+    grid = [(p.objects, p.decompose) for p in paper.points()]
+    assert grid == [(n, d) for n in range(1, 5) for d in (True, False)] + [(n, True) for n in range(5, 11)]
+    assert paper.scenario == "generated_conveyor" and not paper.planner.refine and paper.planner.dt is None
+
+
+@pytest.mark.parametrize("backend", ["ray", "dask"])
+def test_missing_cluster_backend_is_a_clear_error(backend, tmp_path):
+    module = {"ray": "ray", "dask": "dask.distributed"}[backend]
+    try:
+        __import__(module)
+        pytest.skip(f"{module} is installed")
+    except ImportError:
+        pass
+    with pytest.raises(SweepError, match=f"backend '{backend}' needs .* not installed"):
+        run_sweep(SweepConfig.load(SMOKE), out=tmp_path, backend=backend)
+    with pytest.raises(SweepError, match="unknown backend 'slurm'"):
+        run_sweep(SweepConfig.load(SMOKE), out=tmp_path, backend="slurm")
+    with pytest.raises(SweepError, match="workers must be a positive integer"):
+        run_sweep(SweepConfig.load(SMOKE), out=tmp_path, workers=0)
