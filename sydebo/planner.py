@@ -352,6 +352,10 @@ class _Planner:
                 stage1: EdgeSolution = node.payload
                 pieces = []
                 for piece in stage1.segments:
+                    short = self._too_short(piece.segment, x)
+                    if short:
+                        return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
+                                                  f"infeasible: {short}")
                     refined = self._refine_segment(piece, x)
                     if refined.status != "converged":
                         return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
@@ -369,6 +373,20 @@ class _Planner:
         robot = dataclasses.replace(end_robot, q=x[: self.robot.nq].clone(), qd=x[self.robot.nq:].clone())
         self._emit("refine", actions=len(edges), accepted=True, cost=float(sum(costs)))
         return RefineResult(True, costs, edges, world=(end_world, robot))
+
+    def _too_short(self, segment, x0: torch.Tensor) -> str | None:
+        """Why the segment cannot meet the velocity box (None if it may): some joint has to move farther
+        than qd_max times the duration. ADMM cannot converge on such a segment; it would only spend its
+        iteration cap."""
+        nq = self.robot.nq
+        qd_max = torch.as_tensor(self.robot.planning_limits.qd_max, dtype=x0.dtype)
+        needed = ((segment.x_goal[:nq] - x0[:nq]).abs() / qd_max).max(0)
+        duration = segment.N * segment.dt
+        if float(needed.values) <= duration:
+            return None
+        joint = int(needed.indices)
+        return (f"joint {joint + 1} must move {float((segment.x_goal[joint] - x0[joint]).abs()):.3f} rad in {duration:.2f} s, "
+                f"which takes at least {float(needed.values):.2f} s at its velocity limit {float(qd_max[joint]):.2f} rad/s")
 
     def _refine_segment(self, piece: SegmentSolution, x0: torch.Tensor) -> SegmentSolution:
         segment = piece.segment

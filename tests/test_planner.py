@@ -198,3 +198,18 @@ def test_real_clutter_first_subtask_stage1(robot):
     result = plan(scene, config=STAGE1, robot=robot)
     assert result.solved, result.explain()
     assert len(result.actions) == 24 and replay_reaches_goal(scene, result.actions)
+
+
+def test_segments_too_short_for_the_velocity_box_are_rejected_before_admm(scene, robot):
+    """A move that some joint cannot make within qd_max * duration is named, not sent to ADMM."""
+    from types import SimpleNamespace
+
+    from sydebo.planner import _Planner
+
+    planner = _Planner(scene, robot, PlannerConfig(), seed=0, progress=None)
+    x0 = torch.zeros(14, dtype=torch.float64)
+    goal = x0.clone()
+    goal[0] = 2.0  # joint 1: 2 rad at 1 rad/s needs 2 s
+    assert planner._too_short(SimpleNamespace(x_goal=goal, N=25, dt=0.1), x0) is None  # 2.5 s
+    reason = planner._too_short(SimpleNamespace(x_goal=goal, N=15, dt=0.1), x0)  # 1.5 s
+    assert reason is not None and "joint 1 must move 2.000 rad in 1.50 s" in reason and "2.00 s" in reason

@@ -67,6 +67,7 @@ class DDPOptions:
     line_search_chunks: tuple[int, ...] = (1, 10)
     accept_ratio: float = 0.0
     final_rollout: bool = False
+    multiplier_merit: bool = False  # mu >= max_k |V_x,k| (exact l1 penalty): without it mu may stay 0 and a step open the gaps
 
     def __post_init__(self):
         if self.max_iterations < 0:
@@ -120,7 +121,8 @@ def _homogeneous_costs(L_base, lx, lu, nu, nx):
 
 
 def _backward_pass(F, L, V, reg, nu):
-    """Riccati recursion in homogeneous coordinates; returns gains (K | k) [B, N, nu, nx+1] and ok [B].
+    """Riccati recursion in homogeneous coordinates; returns gains (K | k) [B, N, nu, nx+1], ok [B] and
+    the largest |V_x,k| over knots 1..N [B] (the gap constraints' multiplier estimates, for the merit).
 
     With z = (du, dx, 1): Q~_k = L~_k + F~_k^T V~_{k+1} F~_k; (K | k) = -(Q_uu + reg I)^-1 (Q_ux | Q_u);
     V~_k = Q~_xx + (Q_ux - reg K | Q_u - reg k)^T (K | k), Tassa's value update under regularisation.
@@ -130,8 +132,10 @@ def _backward_pass(F, L, V, reg, nu):
     reg_eye = reg[:, None, None] * eye
     reg3 = reg[:, None, None]
     gains = [None] * N
-    infos = []
+    infos, multipliers = [], []
+    nx = V.shape[-1] - 1
     for k in range(N - 1, -1, -1):
+        multipliers.append(V[:, :nx, -1].abs().amax(-1))
         Fk = F[:, k]
         Qt = torch.baddbmm(L[:, k], Fk.mT, torch.bmm(V, Fk))
         factor, info = torch.linalg.cholesky_ex(Qt[:, :nu, :nu] + reg_eye)
@@ -142,7 +146,7 @@ def _backward_pass(F, L, V, reg, nu):
         V = torch.baddbmm(Qt[:, nu:, nu:], torch.addcmul(rhs, gain, reg3).mT, gain)
         V = 0.5 * (V + V.mT)
     ok = (torch.stack(infos, 0) == 0).all(0)
-    return torch.stack(gains, 1), ok
+    return torch.stack(gains, 1), ok, torch.stack(multipliers, 0).amax(0)
 
 
 def _linear_rollout(F, gains):
@@ -242,7 +246,7 @@ def run_ddp(model, cost: QuadraticCost, x0, dt, x, u, opts: DDPOptions, reg=None
         lx, lu = sub_cost.gradients(xs, us)
         F = _homogeneous_dynamics(A, Bm, gs)
         L, V = _homogeneous_costs((take(L_stage), take(V_final)), lx, lu, nu, nx)
-        gains, ok = _backward_pass(F, L, V, regs, nu)
+        gains, ok, lam = _backward_pass(F, L, V, regs, nu)
         clock("backward", t)
         t = time.perf_counter()
         dx, du = _linear_rollout(F, gains)
@@ -257,7 +261,7 @@ def run_ddp(model, cost: QuadraticCost, x0, dt, x, u, opts: DDPOptions, reg=None
         trying = ok & ~converged
         gap_floor = 1e-12 * (1 + N)
         needed = (g_dot + 0.5 * d_H_d) / (0.5 * gap_l1.clamp_min(gap_floor))
-        mus = torch.where(gap_l1 > gap_floor, torch.maximum(mus, needed), mus)
+        mus = torch.where(gap_l1 > gap_floor, torch.maximum(mus, torch.maximum(needed, lam) if opts.multiplier_merit else needed), mus)
         clock("rollout", t)
 
         # Line search: rounds of step sizes, each round for the problems still without a step.

@@ -141,3 +141,22 @@ def test_residual_balancing_adapts_rho_and_reaches_the_same_optimum():
     assert balanced.admm_iterations.item() < fixed.admm_iterations.item()
     assert fixed.cost.item() == pytest.approx(J_ref, rel=1e-4)
     assert balanced.cost.item() == pytest.approx(J_ref, rel=1e-4)
+
+
+def test_admm_does_not_diverge_from_a_stage1_warm_start_far_outside_the_boxes(robot):
+    """The clutter plan's box_3 pre-place (IK start and goal, N 50 at dt 0.05): stage 1 leaves qd up to
+    7x and tau 4x the limits, and joint 1 needs 2.94 s for its 2.94 rad in 2.5 s, so ADMM cannot meet the
+    velocity box. Without the multiplier floor on the inner merit its one-step DDP blocks opened the gaps
+    to 7e8 within 12 iterations and then ended "diverged"; with it the gaps stay small and it runs to its cap."""
+    torch.set_num_threads(1)
+    q0 = torch.tensor([0.408, 0.694, 2.11, 1.215, -2.56, 1.531, -0.528], dtype=torch.float64)
+    qg = torch.tensor([-2.534, 1.384, -1.202, 1.783, -1.299, -1.883, -2.244], dtype=torch.float64)
+    problem = OCProblem(robot, torch.cat((q0, torch.zeros(7, dtype=torch.float64))),
+                        torch.cat((qg, torch.zeros(7, dtype=torch.float64))), 50, 0.05)
+    stage1 = solve_ddp(problem, DDPOptions(max_iterations=30))
+    assert (stage1.x[0, :, 7:].abs().amax(0) / torch.as_tensor(robot.planning_limits.qd_max)).max() > 3
+    inner = DDPOptions(max_iterations=1, reg_init=1e-6, tol_fun=1e-12, tol_grad=1e-12, multiplier_merit=True)
+    result = solve_admm(problem, options=ADMMOptions(max_iterations=30, ddp=inner), warm_start=stage1)
+    assert result.status == ("max_iterations",)
+    assert torch.isfinite(result.x).all() and float(result.defect[0]) < 1.0
+    assert float(result.reg[0]) < 1.0
