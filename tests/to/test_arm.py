@@ -6,6 +6,7 @@ import torch
 
 from sydebo.robot import load_robot
 from sydebo.to import ADMMOptions, OCProblem, solve_admm, solve_ddp
+from sydebo.to.experiments import REACH_GOAL, REACH_START, fig9_move_problem, rest_state
 
 from .oracles import crocoddyl_fddp, crocoddyl_reach, pinocchio_rk4_rollout
 
@@ -14,12 +15,12 @@ pytest.importorskip("pinocchio")
 
 DT = torch.float64
 N, STEP = 100, 0.01
-START = [0.0, 0.3, 0.0, -1.2, 0.0, 0.8, 0.0]
-GOALS = [[0.8, 0.6, -0.4, -0.9, 0.5, 1.0, 0.3], [-0.5, 0.1, 0.3, -1.6, -0.4, 0.5, -0.6], [0.3, 0.9, 0.2, -0.5, 0.2, 1.3, 0.8]]
+START = REACH_START
+GOALS = [REACH_GOAL, (-0.5, 0.1, 0.3, -1.6, -0.4, 0.5, -0.6), (0.3, 0.9, 0.2, -0.5, 0.2, 1.3, 0.8)]
 
 
 def _state(q):
-    return torch.cat([torch.tensor(q, dtype=DT), torch.zeros(7, dtype=DT)])
+    return rest_state(q, DT)
 
 
 @pytest.fixture(scope="module")
@@ -76,14 +77,10 @@ def test_euler_reach_against_crocoddyl_euler(robot):
     np.testing.assert_allclose(result.x[0].numpy(), xs, atol=1e-4)
 
 
-# A segment whose unconstrained (stage-1) solution breaks the velocity and torque boxes.
-LIMITED_START = [2.0, 0.2, 0.0, -1.5, 0.0, 0.5, 0.0]
-LIMITED_GOAL = [2.75, 1.0, 0.0, -0.5, 0.0, 1.5, 0.0]
-
-
 @pytest.fixture(scope="module")
 def limited(robot):
-    problem = OCProblem(robot, _state(LIMITED_START), _state(LIMITED_GOAL), N, STEP)
+    """The Fig. 9 Move segment: its unconstrained (stage-1) solution breaks the velocity and torque boxes."""
+    problem = fig9_move_problem(robot, N, STEP)
     stage1 = solve_ddp(problem)
     # Tolerances tight enough for the torque residual (Nm, relative to sum_k |tau_k| ~ 5e3) to fall
     # three orders of magnitude, as Fig. 9 asks.

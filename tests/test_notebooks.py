@@ -1,0 +1,92 @@
+"""The paper-figure notebooks (issue 8) run top to bottom at their small default size and draw their figures.
+
+Each notebook is executed by nbclient on a copy in a temporary folder, with the kernel ``python3``
+of this interpreter (ipykernel's own kernel, i.e. the venv's python) and ``MPLBACKEND=Agg``. A cell
+injected after the papermill ``parameters`` cell points ``figures_dir`` at the temporary folder, so the
+run writes nothing into the repository, and checks that the kernel runs in this interpreter's environment. The notebooks end with their own check of the figure's claim
+(residuals fall; feed-forward tracks better than PD alone), which fails the cell and so the test.
+"""
+
+import os
+import struct
+import sys
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+jupyter_client = pytest.importorskip("jupyter_client")
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+# notebook -> (figure file stem, PNG size in pixels: figsize x dpi as the notebook sets them)
+FIGURES = {
+    "04_admm_residuals": ("fig9_admm_residuals", (1050, 600)),
+    "05_tracking": ("fig8_tracking", (1650, 540)),
+}
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def kernel_env(tmp_path_factory):
+    """Headless matplotlib and Jupyter/IPython state under /tmp; skips when the kernel cannot start."""
+    home = tmp_path_factory.mktemp("jupyter")
+    env = {"MPLBACKEND": "Agg", "MPLCONFIGDIR": str(home / "mpl"), "IPYTHONDIR": str(home / "ipython"),
+           "JUPYTER_CONFIG_DIR": str(home / "config"), "JUPYTER_DATA_DIR": str(home / "data")}
+    saved = {name: os.environ.get(name) for name in env}
+    os.environ.update(env)
+    manager = jupyter_client.KernelManager(kernel_name="python3")
+    try:
+        manager.start_kernel()
+        client = manager.client()
+        client.start_channels()
+        client.wait_for_ready(timeout=60)
+        client.stop_channels()
+    except Exception as error:  # any failure to start is an environment problem, not a notebook bug
+        pytest.skip(f"the python3 Jupyter kernel cannot start here ({type(error).__name__}: {error})")
+    finally:
+        if manager.has_kernel:
+            manager.shutdown_kernel(now=True)
+    yield
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    header = path.read_bytes()[:24]
+    assert header[:8] == PNG_SIGNATURE, f"{path} is not a PNG"
+    assert header[12:16] == b"IHDR"
+    return struct.unpack(">II", header[16:24])
+
+
+def test_notebooks_are_stored_without_outputs():
+    for name in FIGURES:
+        notebook = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+        nbformat.validate(notebook)
+        code = [cell for cell in notebook.cells if cell.cell_type == "code"]
+        assert all(not cell.outputs and cell.execution_count is None for cell in code), name
+        tagged = [cell for cell in code if "parameters" in cell.metadata.get("tags", [])]
+        assert len(tagged) == 1 and "figures_dir" in tagged[0].source, name
+
+
+@pytest.mark.parametrize("name", sorted(FIGURES))
+def test_notebook_runs_and_draws_its_figure(name, kernel_env, tmp_path):
+    notebook = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+    index = next(i for i, cell in enumerate(notebook.cells) if "parameters" in cell.metadata.get("tags", []))
+    figures = tmp_path / "figures"
+    # The kernel must run this interpreter's environment (the venv), not a python3 kernelspec from elsewhere.
+    injected = nbformat.v4.new_code_cell(f"import sys\nassert sys.prefix == {sys.prefix!r}, sys.prefix\n"
+                                         f"figures_dir = {str(figures)!r}")
+    injected.metadata["tags"] = ["injected-parameters"]
+    notebook.cells.insert(index + 1, injected)
+    nbformat.write(notebook, tmp_path / f"{name}.ipynb")  # the temporary copy, kept for inspection on failure
+    nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    stem, size = FIGURES[name]
+    png, pdf = figures / f"{stem}.png", figures / f"{stem}.pdf"
+    assert _png_size(png) == size
+    assert png.stat().st_size > 20_000  # a drawn figure, not a blank canvas (a blank 1050x600 PNG is 4 kB)
+    assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 5_000
