@@ -6,17 +6,18 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
 # Nothing is written outside the repository and /tmp.
-export MPLCONFIGDIR := /tmp/sydebo-$(USER)-mpl
-export XDG_CACHE_HOME := /tmp/sydebo-$(USER)-cache
-export XDG_CONFIG_HOME := /tmp/sydebo-$(USER)-config
-export XDG_DATA_HOME := /tmp/sydebo-$(USER)-data
-export JUPYTER_CONFIG_DIR := /tmp/sydebo-$(USER)-jupyter
-export JUPYTER_DATA_DIR := /tmp/sydebo-$(USER)-jupyter-data
-export IPYTHONDIR := /tmp/sydebo-$(USER)-ipython
-export PIP_CACHE_DIR := /tmp/sydebo-$(USER)-pip-cache
+UID_ := $(shell id -u)
+export MPLCONFIGDIR := /tmp/sydebo-$(UID_)-mpl
+export XDG_CACHE_HOME := /tmp/sydebo-$(UID_)-cache
+export XDG_CONFIG_HOME := /tmp/sydebo-$(UID_)-config
+export XDG_DATA_HOME := /tmp/sydebo-$(UID_)-data
+export JUPYTER_CONFIG_DIR := /tmp/sydebo-$(UID_)-jupyter
+export JUPYTER_DATA_DIR := /tmp/sydebo-$(UID_)-jupyter-data
+export IPYTHONDIR := /tmp/sydebo-$(UID_)-ipython
+export PIP_CACHE_DIR := /tmp/sydebo-$(UID_)-pip-cache
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: demo test test-slow bench browser clean
+.PHONY: demo test test-slow bench browser lab clean
 
 # Runtime environment: torch first, on its own, then the pinned rest.
 $(VENV)/.runtime: requirements.txt pyproject.toml
@@ -37,6 +38,15 @@ browser:
 	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && apt-get update -qq && \
 		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
 		echo "chromium is not installed: the browser tests will skip"
+
+# JupyterLab on localhost only, with the project's environment, opened on notebooks/.
+$(VENV)/.lab: $(VENV)/.runtime requirements-lab.txt
+	$(PIP) install --quiet -r requirements-lab.txt
+	touch $@
+
+lab: $(VENV)/.lab
+	$(VENV)/bin/jupyter lab --ip=127.0.0.1 --no-browser --notebook-dir=notebooks \
+		$$([ "$$(id -u)" = 0 ] && echo --allow-root)
 
 demo: $(VENV)/.runtime
 	$(PY) -m sydebo demo

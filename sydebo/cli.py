@@ -1,9 +1,10 @@
-"""Command line: ``python -m sydebo demo`` and ``python -m sydebo plan``.
+"""Command line: ``python -m sydebo demo``, ``python -m sydebo plan`` and ``python -m sydebo figures``.
 
 The demo runs the main job on the embedded default scene. Until the planner lands it is a batched
 closed-loop rollout of the IIWA7 (computed-torque control to random joint goals, RK4 with the torch
 dynamics), written to a run folder. ``plan`` runs the bilevel planner (`sydebo.planner`) on a scene and
-writes its run folder, ``plan.json`` and ``actions.txt`` (the action table).
+writes its run folder, ``plan.json`` and ``actions.txt`` (the action table). ``figures`` re-runs the
+figure notebooks (`sydebo.figures`) and writes their PNG and PDF files.
 """
 
 from __future__ import annotations
@@ -146,6 +147,19 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def cmd_figures(args: argparse.Namespace) -> int:
+    from .figures import NotebookError, regenerate
+
+    try:
+        written = regenerate(args.out, size="small" if args.small else "paper")
+    except NotebookError as error:
+        print(f"figures: {error}", file=sys.stderr)
+        return 1
+    for path in written:
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sydebo", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -164,6 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--config", help="planner config YAML (sydebo.planner.PlannerConfig)")
     planner.add_argument("--out", help="run folder (default: runs/plan-SCENE-TIMESTAMP)")
     planner.set_defaults(handler=cmd_plan)
+    figures = sub.add_parser("figures", help="regenerate the paper figures (PNG and PDF) by running the notebooks")
+    figures.add_argument("--out", default="figures", help="figure folder (default: figures)")
+    figures.add_argument("--small", action="store_true", help="the notebooks' small test-size parameters")
+    figures.set_defaults(handler=cmd_figures)
     return parser
 
 

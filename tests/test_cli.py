@@ -1,6 +1,7 @@
 """The `python -m sydebo` entry points, run as a user runs them."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -74,3 +75,16 @@ def test_plan_reports_an_unreachable_goal(tmp_path):
 def test_plan_rejects_bad_arguments(args):
     done = subprocess.run([sys.executable, "-m", "sydebo", "plan", *args], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stderr.strip()
+
+
+def test_figures_command_writes_png_and_pdf(tmp_path):
+    pytest.importorskip("nbclient")
+    out = tmp_path / "figures"
+    done = subprocess.run([sys.executable, "-m", "sydebo", "figures", "--small", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "MPLBACKEND": "Agg", "MPLCONFIGDIR": str(tmp_path / "mpl"),
+                               "IPYTHONDIR": str(tmp_path / "ipython"), "JUPYTER_CONFIG_DIR": str(tmp_path / "jupyter")})
+    assert done.returncode == 0, done.stderr[-2000:]
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["fig8_tracking.pdf", "fig8_tracking.png", "fig9_admm_residuals.pdf", "fig9_admm_residuals.png"]
+    assert all(str(out / name) in done.stdout for name in names)

@@ -1,18 +1,19 @@
 """The paper-figure notebooks (issue 8) run top to bottom at their small default size and draw their figures.
 
-Each notebook is executed by nbclient on a copy in a temporary folder, with the kernel ``python3``
-of this interpreter (ipykernel's own kernel, i.e. the venv's python) and ``MPLBACKEND=Agg``. A cell
-injected after the papermill ``parameters`` cell points ``figures_dir`` at the temporary folder, so the
-run writes nothing into the repository, and checks that the kernel runs in this interpreter's environment. The notebooks end with their own check of the figure's claim
+Each notebook is executed by ``sydebo.figures.run_notebook`` (nbclient) into a temporary folder, with the
+kernel ``python3`` of this interpreter and ``MPLBACKEND=Agg``. The cell it injects after the papermill
+``parameters`` cell points ``figures_dir`` at the temporary folder, so the run writes nothing into the
+repository, and checks that the kernel runs in this interpreter's environment. The notebooks end with their own check of the figure's claim
 (residuals fall; feed-forward tracks better than PD alone), which fails the cell and so the test.
 """
 
 import os
 import struct
-import sys
 from pathlib import Path
 
 import pytest
+
+from sydebo.figures import NotebookError, run_notebook
 
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
@@ -74,19 +75,18 @@ def test_notebooks_are_stored_without_outputs():
 
 @pytest.mark.parametrize("name", sorted(FIGURES))
 def test_notebook_runs_and_draws_its_figure(name, kernel_env, tmp_path):
-    notebook = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
-    index = next(i for i, cell in enumerate(notebook.cells) if "parameters" in cell.metadata.get("tags", []))
     figures = tmp_path / "figures"
-    # The kernel must run this interpreter's environment (the venv), not a python3 kernelspec from elsewhere.
-    injected = nbformat.v4.new_code_cell(f"import sys\nassert sys.prefix == {sys.prefix!r}, sys.prefix\n"
-                                         f"figures_dir = {str(figures)!r}")
-    injected.metadata["tags"] = ["injected-parameters"]
-    notebook.cells.insert(index + 1, injected)
-    nbformat.write(notebook, tmp_path / f"{name}.ipynb")  # the temporary copy, kept for inspection on failure
-    nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
-                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    run_notebook(NOTEBOOKS / f"{name}.ipynb", {"figures_dir": str(figures)}, tmp_path, timeout=300)
     stem, size = FIGURES[name]
     png, pdf = figures / f"{stem}.png", figures / f"{stem}.pdf"
     assert _png_size(png) == size
     assert png.stat().st_size > 20_000  # a drawn figure, not a blank canvas (a blank 1050x600 PNG is 4 kB)
     assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 5_000
+
+
+def test_notebook_without_parameters_cell_is_refused(tmp_path):
+    notebook = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("x = 1")])
+    path = tmp_path / "bare.ipynb"
+    nbformat.write(notebook, path)
+    with pytest.raises(NotebookError, match="exactly one cell tagged 'parameters'"):
+        run_notebook(path, {}, tmp_path / "run")
