@@ -141,6 +141,7 @@ def test_builtin_configs_load():
     (lambda d: d["timing"].update(dt="fast"), "timing.dt: expected a finite number"),
     (lambda d: d["table"].update(slot_reach_top=[0.8, 0.4]), "table.slot_reach_top must be [low, high]"),
     (lambda d: d["ik"].update(n_seeds=2.5), "ik.n_seeds: expected an integer"),
+    (lambda d: d["timing"].update(velocity_margin=0.9), "timing.velocity_margin must be >= 1"),
 ])
 def test_bad_config_is_rejected_with_the_key(edit, message):
     data = yaml.safe_load((QUERY_DIR / "clutter.yaml").read_text())
@@ -238,7 +239,8 @@ def test_belt_box_is_grasped_where_it_is_when_the_motion_ends(conveyor, conveyor
         (child,) = conveyor_query.expand(world, state, ["(move-to-object-top iiwa box_0 belt)"])
         box = conveyor.box("box_0")
         t_end = child.end_time
-        assert t_end == pytest.approx(state.time + sum(conveyor_query.config.top_grasp.durations))
+        assert t_end >= state.time + sum(conveyor_query.config.top_grasp.durations) - 1e-9  # stretched at most
+        assert t_end == pytest.approx(child.segments[-1].t_start + child.segments[-1].duration)
         expected = np.array(box.position) + np.array(conveyor.belt.velocity) * t_end
         np.testing.assert_allclose(segment(child, "grasp").target[:2, 3], expected[:2], atol=1e-12)
 
@@ -388,7 +390,13 @@ def test_fixed_knots_make_one_batch_per_mode(clutter, robot):
     children = query.expand(*query.initial_state(), ["(move-to-object-top iiwa box_3 table_0)", "(move-to-object-side iiwa box_4 table_0)"])
     (batch,) = batch_segments(children)
     assert batch.N == 40 and batch.B == 4
-    np.testing.assert_allclose(batch.dt.numpy() * 40, [2.5, 0.75, 2.5, 0.75])
+    durations = [seg.duration for child in children for seg in child.segments]
+    np.testing.assert_allclose(batch.dt.numpy() * 40, durations)
+    margin, qd_max = query.config.timing.velocity_margin, robot.planning_limits.qd_max
+    for duration, nominal, seg in zip(durations, [2.5, 0.75, 2.5, 0.75], [s for c in children for s in c.segments]):
+        # the configured duration, or just long enough for the velocity limits (dt stretches, N stays)
+        needed = margin * float(((seg.goal_q - seg.start_q).abs() / qd_max).max())
+        assert duration == pytest.approx(max(nominal, needed))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -437,3 +445,109 @@ def test_conveyor_plan_is_kinematically_feasible(conveyor_run, conveyor, robot):
         bin_ = [b for b in conveyor.bins if b.name == bin_name][0]
         local = np.abs(np.array(final.boxes[name].pose[:2, 3]) - bin_.centre)
         assert local[0] < bin_.size[1] / 2 and local[1] < bin_.size[0] / 2
+
+
+# ------------------------------------------------------------------------------------------------
+# timing after IK: motions stretched to the velocity limits
+# ------------------------------------------------------------------------------------------------
+def stretchable(request):
+    """The free and hold motions of a request that the query times from the velocity limits (a throw's swing
+    and follow-through keep their timing)."""
+    names = [s.name for s in request.segments]
+    timed = names.index("swing") if "swing" in names else len(names)
+    return [s for i, s in enumerate(request.segments) if i < timed and not s.stationary and s.mode in ("free", "hold")]
+
+
+def slowest_joint_time(robot, seg) -> float:
+    """max_j |Δq_j| / qd_max_j: the least time the segment could take at the velocity limits."""
+    return float(((seg.goal_q - seg.start_q).abs() / robot.planning_limits.qd_max).max())
+
+
+def assert_consistent_times(requests):
+    """Segments follow each other without gaps, requests too; the state after a request is at its end."""
+    t = requests[0].start_time
+    for request in requests:
+        assert request.start_time == pytest.approx(t, abs=1e-9)
+        for seg in request.segments:
+            assert seg.t_start == pytest.approx(t, abs=1e-9)
+            t = seg.t_start + seg.duration
+        assert request.end_time == pytest.approx(t, abs=1e-9) and request.robot.time == pytest.approx(t, abs=1e-9)
+        held = request.world.held
+        if held is not None:  # the carried box's placement is dated at the end of the request
+            assert request.world.boxes[held.name].time == pytest.approx(t, abs=1e-9)
+
+
+@pytest.mark.parametrize("run", ["clutter_run", "conveyor_run"])
+def test_paper_plans_meet_the_velocity_bound_with_the_margin(run, request, robot):
+    _, requests = request.getfixturevalue(run)
+    query = request.getfixturevalue(run.replace("_run", "_query"))
+    margin = query.config.timing.velocity_margin
+    assert margin == 1.5
+    stretched = 0
+    for req in requests:
+        for seg in stretchable(req):
+            needed = margin * slowest_joint_time(robot, seg)
+            assert seg.duration >= needed * (1 - 1e-9), (req.action.name, seg.name, seg.duration, needed)
+            stretched += seg.duration > {"lift": query.config.lift.duration}.get(seg.name, 2.5) + 1e-9
+    assert stretched > 0  # some motions are longer than any configured duration
+    assert_consistent_times(requests)
+
+
+def test_throw_keeps_its_swing_and_follow_through_timing(conveyor_run, conveyor_query):
+    _, requests = conveyor_run
+    throws = [r for r in requests if r.action.verb == "throw"]
+    assert len(throws) == 2
+    for throw in throws:
+        swing, follow = segment(throw, "swing"), segment(throw, "follow-through")
+        assert (swing.duration, follow.duration) == pytest.approx(conveyor_query.config.throw.durations[1:])
+        assert throw.throw.time == pytest.approx(swing.t_start + swing.duration)
+
+
+def slow_config(name, margin):
+    data = yaml.safe_load((QUERY_DIR / f"{name}.yaml").read_text())
+    data["timing"]["velocity_margin"] = margin
+    return QueryConfig.from_dict(data)
+
+
+def test_a_larger_margin_stretches_motions_to_exactly_the_knots_it_needs(clutter, clutter_query, robot):
+    query = GeometricQuery(clutter, robot, slow_config("clutter", 6.0))
+    action = "(move-to-object-top iiwa box_3 table_0)"
+    (nominal,) = clutter_query.expand(*clutter_query.initial_state(), [action])
+    (slow,) = query.expand(*query.initial_state(), [action])
+    dt = query.config.timing.dt
+    for fast_seg, slow_seg in zip(nominal.segments, slow.segments):
+        needed = 6.0 * slowest_joint_time(robot, slow_seg)
+        assert slow_seg.N == max(round(fast_seg.duration / dt), math.ceil(needed / dt - 1e-9))
+    assert slow.end_time > nominal.end_time + 1.0
+    assert_consistent_times([slow])
+
+
+def test_stretched_belt_approach_is_aimed_at_the_new_end_time(conveyor, conveyor_query, robot):
+    """A longer approach ends later, when the belt has carried the box farther: the grasp is aimed at the box
+    there and solved again."""
+    query = GeometricQuery(conveyor, robot, slow_config("conveyor", 4.0))
+    action = "(move-to-object-top iiwa box_0 belt)"
+    (nominal,) = conveyor_query.expand(*conveyor_query.initial_state(), [action])
+    (slow,) = query.expand(*query.initial_state(), [action])
+    assert slow.feasible and slow.end_time > nominal.end_time + 1.0
+    box = conveyor.box("box_0")
+    expected = np.array(box.position) + np.array(conveyor.belt.velocity) * slow.end_time
+    grasp = segment(slow, "grasp")
+    np.testing.assert_allclose(grasp.target[:2, 3], expected[:2], atol=1e-12)
+    position, rotation = pose_residual(world_tcp(robot, conveyor, grasp.goal_q), grasp.target)
+    assert position <= POSITION_TOL and rotation <= ROTATION_TOL
+    for seg in stretchable(slow):
+        assert seg.duration >= 4.0 * slowest_joint_time(robot, seg) * (1 - 1e-9)
+    (grasped,) = query.expand(slow.world, slow.robot, ["(grasp-top iiwa box_0)"])
+    assert grasped.feasible  # the gripper is at the box when the motion ends
+
+
+def test_stretched_push_approach_waits_less(conveyor, conveyor_query, robot):
+    query = GeometricQuery(conveyor, robot, slow_config("conveyor", 4.0))
+    action = "(move-to-push iiwa box_4 bin_0 belt)"
+    (nominal,) = conveyor_query.expand(*conveyor_query.initial_state(), [action])
+    (slow,) = query.expand(*query.initial_state(), [action])
+    arrival = lambda r: segment(r, "push-start").t_start + segment(r, "push-start").duration  # noqa: E731
+    assert arrival(slow) > arrival(nominal) + 1.0
+    assert slow.wait == pytest.approx(nominal.wait - (arrival(slow) - arrival(nominal)))
+    assert slow.end_time == pytest.approx(nominal.end_time, abs=query.config.timing.dt)  # the box arrives then

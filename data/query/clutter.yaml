@@ -5,6 +5,8 @@
 # between the fingertips) relative to the box, as frame compositions. Metres, radians, seconds.
 timing:
   dt: 0.01                 # DDP/ADMM step in sorting (notes §4.2)
+  velocity_margin: 1.5     # after IK, free/hold motions last >= 1.5 max_j |dq_j| / qd_max_j (rest to rest, a
+                           # cubic peaks at 1.5 |dq| / T; 1 would leave no time to accelerate within the torque box)
   knots_per_segment: null  # null: N = duration / dt; an integer fixes N for every motion segment
 gripper:
   open_width: 0.100        # notes §4.2: open 100 mm

@@ -4,6 +4,8 @@
 # The belt velocity (0.033 m/s) is part of the scene (data/scenes/conveyor.yaml). Metres, radians, seconds.
 timing:
   dt: 0.005                # DDP/ADMM step on the conveyor (notes §4.3)
+  velocity_margin: 1.5     # after IK, free/hold motions last >= 1.5 max_j |dq_j| / qd_max_j (rest to rest, a
+                           # cubic peaks at 1.5 |dq| / T; 1 would leave no time to accelerate within the torque box)
   knots_per_segment: null
 gripper:
   open_width: 0.100        # notes §4.3: open 100 mm, close 20 mm, 40 N; push width 50 mm (§4.4)

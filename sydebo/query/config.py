@@ -32,6 +32,10 @@ def _non_negative(value: float) -> bool:
     return value >= 0
 
 
+def _at_least_one(value: float) -> bool:
+    return value >= 1
+
+
 def _fraction(value: float) -> bool:
     return 0 <= value <= 1
 
@@ -52,6 +56,7 @@ def _quarter_turn(value: float) -> bool:
 _CHECKS: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
     "positive": (_positive, "must be > 0"),
     "non_negative": (_non_negative, "must be >= 0"),
+    "at_least_one": (_at_least_one, "must be >= 1"),
     "fraction": (_fraction, "must lie in [0, 1]"),
     "durations": (_positive_list, "must be a non-empty list of positive durations"),
     "angle": (_quarter_turn, "must lie in [-pi/2, pi/2]"),
@@ -68,9 +73,12 @@ class TimingConfig:
     """Discretisation of every segment. ``dt``: the trajectory optimiser's step; a segment of duration T
     gets N = round(T / dt) knots (at least 1) and lasts exactly N * dt. ``knots_per_segment``, when set,
     fixes N for every motion segment instead (dt = T / N per segment), so that all segments of one mode
-    share N and form a single batched problem."""
+    share N and form a single batched problem. ``velocity_margin``: after IK, a free or hold motion is
+    stretched to at least this times its slowest joint's |Δq| / q̇_max (1: exactly at the velocity limit,
+    which leaves no time to accelerate)."""
 
     dt: float = _field("positive")
+    velocity_margin: float = _field("at_least_one")
     knots_per_segment: int | None = None
 
 

@@ -227,7 +227,8 @@ class MotionRequest:
 
 @dataclasses.dataclass
 class _Step:
-    """A segment before IK: its waypoint (world TCP pose) or None for a stationary one."""
+    """A segment before IK: its waypoint (world TCP pose) or None for a stationary one; ``nominal``: its
+    configured (N, dt), which ``GeometricQuery._stretch`` may lengthen."""
 
     name: str
     mode: str
@@ -236,6 +237,7 @@ class _Step:
     gripper_width: float
     target: np.ndarray | None = None
     q: torch.Tensor | None = None
+    nominal: tuple[int, float] = (0, 0.0)
 
     @property
     def duration(self) -> float:
@@ -266,6 +268,9 @@ class _Draft:
     failure: Infeasibility | None = None
     wait: float = 0.0
     throw: dict | None = None
+    # Re-times what depends on when the motion ends (waits, belt-box targets) after durations change;
+    # returns the steps whose targets moved, to be solved again.
+    sync: Callable[[], list[_Step]] | None = None
 
     def fail(self, reason: str, **details) -> None:
         if self.failure is None:
@@ -274,6 +279,20 @@ class _Draft:
     @property
     def end_time(self) -> float:
         return self.robot.time + sum(step.duration for step in self.steps)
+
+    @property
+    def motion_end_time(self) -> float:
+        """The end time without the wait."""
+        return self.end_time - sum(step.duration for step in self.steps if step.name == "wait")
+
+
+def _ceil(ratio: float) -> int:
+    """Knots that cover a duration (a waiting box has arrived, a stretched motion is slow enough)."""
+    return math.ceil(ratio - 1e-9)
+
+
+# Rounds of stretching and re-solving belt-box waypoints before a child whose timing still changes is pruned.
+_RETIME_ROUNDS = 4
 
 
 def push_wait(box_position, box_time: float, lane_point, belt_velocity, arrival_time: float) -> float:
@@ -358,6 +377,7 @@ class GeometricQuery:
         for draft in drafts:
             self._sketch(draft)
         self._solve_waypoints(drafts)
+        self._retime(drafts)
         self._throw_releases([d for d in drafts if d.failure is None and d.throw is not None])
         return self._assemble(drafts)
 
@@ -375,12 +395,25 @@ class GeometricQuery:
               wait: bool = False) -> _Step:
         """A segment of ``duration`` discretised by the timing config: N = round(T / dt) (waits: ceil, so
         the box has arrived), or the fixed ``knots_per_segment`` for motions."""
+        N, dt = self._knots(duration, target is not None, _ceil if wait else round)
+        return _Step(name, mode, N, dt, width, target, nominal=(N, dt))
+
+    def _knots(self, duration: float, motion: bool, rounding: Callable[[float], int]) -> tuple[int, float]:
+        """(N, dt) for a segment of ``duration``: the fixed knot count for motions if configured, else
+        N = rounding(T / dt)."""
         timing = self.config.timing
-        if timing.knots_per_segment is not None and target is not None:
-            return _Step(name, mode, timing.knots_per_segment, duration / timing.knots_per_segment, width, target)
-        ratio = duration / timing.dt
-        N = max(1, math.ceil(ratio - 1e-9) if wait else round(ratio))
-        return _Step(name, mode, N, timing.dt, width, target)
+        if timing.knots_per_segment is not None and motion:
+            return timing.knots_per_segment, duration / timing.knots_per_segment
+        return max(1, rounding(duration / timing.dt)), timing.dt
+
+    def _set_wait(self, draft: _Draft, seconds: float, before: _Step | None, width: float) -> None:
+        """Make the draft wait ``seconds`` (not at all unless positive), as a stationary step just before
+        ``before`` (None: at the end)."""
+        draft.steps = [step for step in draft.steps if step.name != "wait"]
+        draft.wait = seconds
+        if seconds > 0:
+            index = len(draft.steps) if before is None else draft.steps.index(before)
+            draft.steps.insert(index, self._step("wait", seconds, "free", width, wait=True))
 
     def _lift(self, draft: _Draft, mode: str, width: float) -> None:
         """Prepend the vertical lift when the robot starts at a contact."""
@@ -396,25 +429,32 @@ class GeometricQuery:
             draft.fail(f"the gripper already holds {draft.world.held.name}")
             return
         self._lift(draft, "free", gripper.open_width)
-        wait = self._pick_wait(placement, draft.end_time + sum(grasp.durations))
-        if wait > 0:
-            draft.wait = wait
-            draft.steps.append(self._step("wait", wait, "free", gripper.open_width, wait=True))
-        # Targets are set once the end time is known: belt boxes are aimed at where they will be then.
+        # Targets are set by aim() once the end time is known: belt boxes are aimed at where they will be then.
         pre_step = self._step("pre-grasp", grasp.durations[0], "free", gripper.open_width, np.eye(4))
         grasp_step = self._step("grasp", grasp.durations[1], "free", gripper.open_width, np.eye(4))
         draft.steps += [pre_step, grasp_step]
-        pose = placement.pose_at(draft.end_time)
         height = self.scene.box(action.box).size[2]
-        point = pose[:3, 3] + (height / 2 - grasp.depth) * pose[:3, 2]
-        if action.grasp_mode == "top":
-            outward = radial(self.scene, point)
-            closing = pose[:3, 1] if np.cross(-pose[:3, 2], pose[:3, 1])[:2] @ outward[:2] >= 0 else -pose[:3, 1]
-            rotation = gripper_rotation(-pose[:3, 2], closing)
-        else:
-            rotation = level_gripper(horizontal_unit(self.base[:3, 0]))
-        grasp_step.target = transform(rotation, point)
-        pre_step.target = moved_along(grasp_step.target, (-grasp.approach, 0.0, 0.0))
+
+        def aim() -> list[_Step]:
+            """Wait (after the lift) for a belt box to come within reach, then aim at where the box is when
+            the motion ends."""
+            self._set_wait(draft, self._pick_wait(placement, draft.motion_end_time), pre_step, gripper.open_width)
+            pose = placement.pose_at(draft.end_time)
+            point = pose[:3, 3] + (height / 2 - grasp.depth) * pose[:3, 2]
+            if action.grasp_mode == "top":
+                outward = radial(self.scene, point)
+                closing = pose[:3, 1] if np.cross(-pose[:3, 2], pose[:3, 1])[:2] @ outward[:2] >= 0 else -pose[:3, 1]
+                rotation = gripper_rotation(-pose[:3, 2], closing)
+            else:
+                rotation = level_gripper(horizontal_unit(self.base[:3, 0]))
+            target = transform(rotation, point)
+            moved = [] if np.array_equal(grasp_step.target, target) else [pre_step, grasp_step]
+            grasp_step.target = target
+            pre_step.target = moved_along(target, (-grasp.approach, 0.0, 0.0))
+            return moved
+
+        aim()
+        draft.sync = aim
         draft.finish = lambda tcp, t: (draft.world, True)
 
     def _pick_wait(self, placement: BoxPlacement, nominal_end: float) -> float:
@@ -556,8 +596,7 @@ class GeometricQuery:
         draft.steps.append(self._step("windup", durations[0], "hold", gripper.closed_width, plane_pose(config.windup)))
         draft.steps.append(self._step("swing", durations[1], "throw", gripper.closed_width, release))
         draft.steps.append(self._step("follow-through", durations[2], "free", gripper.open_width, plane_pose(config.stop)))
-        release_time = draft.end_time - draft.steps[-1].duration
-        draft.throw = dict(time=release_time, target=target_point, grasp=held.grasp, swing=len(draft.steps) - 2)
+        draft.throw = dict(target=target_point, grasp=held.grasp, swing=len(draft.steps) - 2)
         height = self.scene.box(action.box).size[2]
         landed = box_pose((*target_point[:2], bin_.bottom_z + height / 2), bin_.yaw)
         draft.finish = lambda tcp, t: (
@@ -603,14 +642,17 @@ class GeometricQuery:
         draft.steps.append(self._step("push-start", config.durations[1], "free", gripper.push_width, start))
         crossing = geometry.crossing
         if crossing is not None:
-            arrival = draft.end_time
-            draft.wait = crossing - arrival
-            if draft.wait < 0:
-                draft.fail(f"{action.box} crosses the push lane at t = {crossing:.2f} s, {-draft.wait:.2f} s before the "
-                           f"gripper is in place at t = {arrival:.2f} s")
-                return
-            if draft.wait > 0:
-                draft.steps.append(self._step("wait", draft.wait, "free", gripper.push_width, wait=True))
+            def wait_for_box() -> list[_Step]:
+                """Wait at the stroke start until the box crosses the push lane."""
+                arrival = draft.motion_end_time
+                self._set_wait(draft, crossing - arrival, None, gripper.push_width)
+                if draft.wait < 0:
+                    draft.fail(f"{action.box} crosses the push lane at t = {crossing:.2f} s, {-draft.wait:.2f} s before "
+                               f"the gripper is in place at t = {arrival:.2f} s")
+                return []
+
+            wait_for_box()
+            draft.sync = wait_for_box
         draft.finish = lambda tcp, t: (draft.world, True)
 
     def _sketch_push(self, draft: _Draft) -> None:
@@ -672,20 +714,23 @@ class GeometricQuery:
         return point
 
     # -- IK across all children ----------------------------------------------------------------
-    def _solve_waypoints(self, drafts: list[_Draft]) -> None:
-        """One batched IK call per waypoint level; a child whose waypoint fails is pruned."""
+    def _solve_waypoints(self, drafts: list[_Draft], pending: dict[int, list[_Step]] | None = None) -> None:
+        """One batched IK call per waypoint level; a child whose waypoint fails is pruned. ``pending``: the
+        steps to solve per draft index (default: every waypoint of every draft). A step is seeded with its
+        previous solution if it has one, else with the one before it (level 0: the parent's q)."""
         ik = self.config.ik
         current = {i: draft.robot.q for i, draft in enumerate(drafts)}
-        pending = {i: [step for step in draft.steps if step.target is not None] for i, draft in enumerate(drafts)}
+        if pending is None:
+            pending = {i: [step for step in draft.steps if step.target is not None] for i, draft in enumerate(drafts)}
         level = 0
         while True:
-            members = [(i, pending[i][level]) for i, draft in enumerate(drafts)
-                       if draft.failure is None and level < len(pending[i])]
+            members = [(i, steps[level]) for i, steps in pending.items()
+                       if drafts[i].failure is None and level < len(steps)]
             if not members:
                 return
             targets = torch.as_tensor(np.stack([self.base_inverse @ step.target for _, step in members]),
                                       dtype=self.robot.dtype, device=self.robot.device)
-            seeds = torch.stack([current[i] for i, _ in members])
+            seeds = torch.stack([current[i] if step.q is None else step.q for i, step in members])
             result = inverse_kinematics(self.robot, targets, frame=ik.frame, q_seed=seeds, n_seeds=ik.n_seeds,
                                         position_tolerance=ik.position_tolerance, rotation_tolerance=ik.rotation_tolerance,
                                         max_iterations=ik.max_iterations, seed=ik.seed + level)
@@ -702,6 +747,51 @@ class GeometricQuery:
                     waypoint=step.name, pose=step.target, position_error=position_error, rotation_error=rotation_error)
                 logger.debug("pruned %s", drafts[i].failure)
             level += 1
+
+    def _retime(self, drafts: list[_Draft]) -> None:
+        """Stretch the free and hold motions that the IK solutions make too fast, then re-time what depends
+        on the end time (``_Draft.sync``): waits shrink or grow, and a belt box's grasp moves to where the box
+        is at the new end, which is solved again and may need a longer motion in turn; a child whose timing
+        has not settled after ``_RETIME_ROUNDS`` rounds is pruned."""
+        active = [i for i, draft in enumerate(drafts) if draft.failure is None]
+        for round_ in range(_RETIME_ROUNDS + 1):
+            moved = {}
+            for i in active:
+                draft = drafts[i]
+                if self._stretch(draft) and draft.sync is not None:
+                    steps = draft.sync()
+                    if steps and draft.failure is None:
+                        moved[i] = steps
+            if not moved:
+                return
+            if round_ == _RETIME_ROUNDS:
+                for i in moved:
+                    drafts[i].fail(f"its timing did not settle in {_RETIME_ROUNDS} rounds of stretching motions to the "
+                                   f"velocity limits and aiming at the moving box again")
+                return
+            self._solve_waypoints(drafts, moved)
+            active = [i for i in moved if drafts[i].failure is None]
+
+    def _stretch(self, draft: _Draft) -> bool:
+        """Time each free or hold motion (a throw's swing and follow-through keep their timing: the release
+        is a timed event) to its nominal duration or, if longer, ``velocity_margin`` times
+        max_j |Δq_j| / q̇_max,j (from its current IK solutions). Returns whether any duration changed."""
+        margin = self.config.timing.velocity_margin
+        qd_max = self.robot.planning_limits.qd_max.to(draft.robot.q)
+        timed = draft.throw["swing"] if draft.throw is not None else len(draft.steps)
+        q, changed = draft.robot.q, False
+        for index, step in enumerate(draft.steps):
+            if step.q is None:
+                continue
+            if index < timed and step.mode in ("free", "hold"):
+                needed = margin * float(((step.q - q).abs() / qd_max).max())
+                nominal_N, nominal_dt = step.nominal
+                slow = needed > nominal_N * nominal_dt * (1 + 1e-9)
+                N, dt = self._knots(needed, True, _ceil) if slow else step.nominal
+                changed |= (N, dt) != (step.N, step.dt)
+                step.N, step.dt = N, dt
+            q = step.q
+        return changed
 
     def _throw_releases(self, drafts: list[_Draft]) -> None:
         """Joint velocity at each throw's release: the qd of least limit-scaled norm giving the box centre its
@@ -760,7 +850,8 @@ class GeometricQuery:
         throw = None
         if draft.throw is not None:
             info = draft.throw
-            throw = ThrowRelease(info["time"], info["tcp_pose"], info["position"], info["velocity"], info["flight_time"],
+            release_time = draft.robot.time + sum(step.duration for step in draft.steps[: info["swing"] + 1])
+            throw = ThrowRelease(release_time, info["tcp_pose"], info["position"], info["velocity"], info["flight_time"],
                                  info["target"], draft.steps[info["swing"]].q, info["qd"], info["speed_ratio"])
         q, qd, t = draft.robot.q, draft.robot.qd, draft.robot.time
         box = draft.action.box
