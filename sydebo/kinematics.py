@@ -192,7 +192,12 @@ def inverse_kinematics(
             residual = err.norm(dim=-1)
             stalled = residual > 0.99 * snapshot
             snapshot = residual
-        if bool((done.any(0) | (stalled | done).all(0)).all()):
+        finished = done.any(0) | (stalled | done).all(0)
+        if q_seed is not None:
+            # The seed's own start usually converges to the nearby solution: let it finish (or stall)
+            # before a random start that converged first is taken.
+            finished = finished & (done[0] | stalled[0])
+        if bool(finished.all()):
             break
         jac = frame_jacobian(robot, q, frame)[..., :rows, :]
         jjt = jac @ jac.transpose(-1, -2) + damping[..., None, None] * eye

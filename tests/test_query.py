@@ -483,13 +483,10 @@ def test_paper_plans_meet_the_velocity_bound_with_the_margin(run, request, robot
     query = request.getfixturevalue(run.replace("_run", "_query"))
     margin = query.config.timing.velocity_margin
     assert margin == 1.5
-    stretched = 0
-    for req in requests:
+    for req in requests:  # (that stretching happens is tested with larger margins below)
         for seg in stretchable(req):
             needed = margin * slowest_joint_time(robot, seg)
             assert seg.duration >= needed * (1 - 1e-9), (req.action.name, seg.name, seg.duration, needed)
-            stretched += seg.duration > {"lift": query.config.lift.duration}.get(seg.name, 2.5) + 1e-9
-    assert stretched > 0  # some motions are longer than any configured duration
     assert_consistent_times(requests)
 
 
