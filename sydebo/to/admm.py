@@ -96,7 +96,8 @@ class _Bound:
         return self.multiplier[:, None] * self.rho  # [B, k]
 
 
-def _bind(problem: OCProblem, blocks, x, u, warm_start, x_bar_init, u_bar_init, duals_init, rho_init):
+def _bind(problem: OCProblem, blocks, x, u, warm_start, x_bar_init, u_bar_init, duals_init, rho_init,
+          state_tolerance: float):
     names = [b.name for b in blocks]
     if len(set(names)) != len(names):
         raise ValueError(f"block names must be unique, got {names}")
@@ -114,8 +115,10 @@ def _bind(problem: OCProblem, blocks, x, u, warm_start, x_bar_init, u_bar_init, 
         knots = problem.N + 1 if block.variable == "x" else problem.N
         if block.active:
             if block.variable == "x":
-                block.check_inside(problem.x0[:, sl], "x0 (the start state)")
-                block.check_inside(problem.x_goal[:, sl], "x_goal (unreachable goal)")
+                # Within the primal tolerance: a segment starting where a converged one ended may lie that
+                # far outside the box.
+                block.check_inside(problem.x0[:, sl], "x0 (the start state)", tol=state_tolerance)
+                block.check_inside(problem.x_goal[:, sl], "x_goal (unreachable goal)", tol=state_tolerance)
         full, bar_init, dim = (x, x_bar_init, problem.nx) if block.variable == "x" else (u, u_bar_init, problem.nu)
         if bar_init is not None:
             full = problem.check_trajectory(bar_init, f"{block.variable}_bar_init", knots, dim)
@@ -174,7 +177,7 @@ def solve_admm(problem: OCProblem, blocks: list[ProjectionBlock] | None = None, 
     an ADMM result, x_bar, u_bar, duals, rho multipliers), or each variable explicitly (explicit
     arguments win). ``rho_init`` holds the adaptation multipliers (name -> ``[B]``), ``duals_init``
     the scaled duals (name -> ``[B, K, k]``). Raises ValueError for a start state or goal outside an
-    active state block. Returns a `TOResult` with ``x_bar``, ``u_bar``, ``residuals``,
+    active state block by more than ``eps_abs``. Returns a `TOResult` with ``x_bar``, ``u_bar``, ``residuals``,
     ``dual_residuals``, ``duals``, ``rho`` and ``admm_iterations``.
     """
     opts = options or ADMMOptions()
@@ -202,7 +205,7 @@ def solve_admm(problem: OCProblem, blocks: list[ProjectionBlock] | None = None, 
             reg = warm_start.reg.clamp_min(opts.ddp.reg_init)
         ddp_iterations = torch.zeros(B, dtype=torch.int64, device=problem.device)
         status = torch.full((B,), RUNNING, dtype=torch.int64, device=problem.device)
-    bound = _bind(problem, blocks, x, u, warm_start, x_bar_init, u_bar_init, duals_init, rho_init)
+    bound = _bind(problem, blocks, x, u, warm_start, x_bar_init, u_bar_init, duals_init, rho_init, opts.eps_abs)
     any_active = any(b.block.active for b in bound)
 
     primal = {b.block.name: [] for b in bound}

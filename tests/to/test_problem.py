@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from sydebo.robot import load_robot
-from sydebo.to import DDPOptions, LinearModel, OCProblem, solve_admm, solve_ddp
+from sydebo.to import ADMMOptions, DDPOptions, LinearModel, OCProblem, solve_admm, solve_ddp
 from sydebo.to.blocks import default_blocks
 
 DT = torch.float64
@@ -88,6 +88,17 @@ def test_limits_that_exclude_the_start_are_a_clear_error(robot):
     problem = OCProblem(robot, _rest([0.2] * 7), _rest(q), 10, 0.01)
     with pytest.raises(ValueError, match=r"x_goal \(unreachable goal\) of problem 0 violates block 'joint_position'"):
         solve_admm(problem, default_blocks(robot))
+
+
+def test_a_start_within_the_admm_tolerance_of_the_box_is_accepted(robot):
+    """A segment starting where a converged ADMM segment ended may sit eps_abs outside the box."""
+    q = [0.0] * 7
+    q[1] = float(robot.planning_limits.q_max[1]) + 6e-6  # as the planner met it: 6e-6 rad past J2's limit
+    problem = OCProblem(robot, _rest(q), _rest([0.2] * 7), 10, 0.01)
+    result = solve_admm(problem, options=ADMMOptions(max_iterations=2, eps_abs=1e-4))
+    assert result.x.shape == (1, 11, 14)
+    with pytest.raises(ValueError, match="x0 \\(the start state\\)"):
+        solve_admm(problem, options=ADMMOptions(max_iterations=2, eps_abs=1e-6))
 
 
 def test_explicit_models_need_weights():
