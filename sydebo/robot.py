@@ -25,7 +25,8 @@ from pathlib import Path
 import torch
 import yaml
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+from .datafiles import DATA_DIR, resolve
+
 ROBOTS_DIR = DATA_DIR / "robots"
 GRAVITY = (0.0, 0.0, -9.81)
 
@@ -287,12 +288,7 @@ def load_robot(name: str = "iiwa7", dtype: torch.dtype = torch.float64, device="
 
     Planning limits come from ``NAME_limits.yaml`` next to the URDF unless ``limits`` gives a path.
     """
-    path = Path(name)
-    if path.suffix != ".urdf":
-        path = ROBOTS_DIR / f"{name}.urdf"
-        if not path.exists():
-            known = ", ".join(sorted(p.stem for p in ROBOTS_DIR.glob("*.urdf")))
-            raise RobotModelError(f"unknown robot {name!r}: no {path.name} in data/robots (known: {known})")
+    path = resolve(name, ROBOTS_DIR, "robot", RobotModelError, suffix=".urdf")
     robot_name, links, children, root = _parse_urdf(path)
 
     joint_names, parents, rotations, translations, axes = [], [], [], [], []

@@ -28,7 +28,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+from .datafiles import DATA_DIR, resolve
+
 SCENES_DIR = DATA_DIR / "scenes"
 
 COLOURS = ("red", "black")
@@ -310,12 +311,7 @@ def _check_overlaps(scene: Scene) -> None:
 def load_scene(name_or_path: str | Path) -> Scene:
     """Load a built-in scene by name (``"clutter"``, ``"conveyor"``: ``data/scenes/<name>.yaml``) or a
     YAML file by path."""
-    path = Path(name_or_path)
-    if not path.suffix and not path.exists():
-        path = SCENES_DIR / f"{name_or_path}.yaml"
-        if not path.exists():
-            known = sorted(p.stem for p in SCENES_DIR.glob("*.yaml"))
-            raise SceneError(f"unknown scene {str(name_or_path)!r}: not a file, and not one of {known}")
+    path = resolve(name_or_path, SCENES_DIR, "scene", SceneError)
     with open(path, encoding="utf-8") as stream:
         data = yaml.safe_load(stream)
     try:

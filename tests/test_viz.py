@@ -1,6 +1,5 @@
 """Viewer: the replay page renders the scene in headless Chromium; replay rules; the live server."""
 
-import math
 import os
 import shutil
 import signal
@@ -18,7 +17,6 @@ import torch
 
 from sydebo import viz
 from sydebo.kinematics import frame_pose
-from sydebo.robot import load_robot
 from sydebo.scenes import load_scene
 from sydebo.trajectory import RunData, Segment
 

@@ -68,6 +68,7 @@ __all__ = [
     "TableConfig",
     "ThrowConfig",
     "ThrowPoseConfig",
+    "ThrowRelease",
     "TimingConfig",
     "WorldState",
     "batch_segments",

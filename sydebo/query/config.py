@@ -17,7 +17,9 @@ from typing import Any, Mapping
 
 import yaml
 
-QUERY_DIR = Path(__file__).resolve().parents[2] / "data" / "query"
+from ..datafiles import DATA_DIR, resolve
+
+QUERY_DIR = DATA_DIR / "query"
 
 
 class QueryConfigError(ValueError):
@@ -312,12 +314,7 @@ def _convert(hint, value: Any, path: str):
 
 def load_query_config(name_or_path: str | Path) -> QueryConfig:
     """Load ``data/query/<name>.yaml`` (``"clutter"``, ``"conveyor"``) or a YAML file by path."""
-    path = Path(name_or_path)
-    if not path.suffix and not path.exists():
-        path = QUERY_DIR / f"{name_or_path}.yaml"
-        if not path.exists():
-            known = sorted(p.stem for p in QUERY_DIR.glob("*.yaml"))
-            raise QueryConfigError(f"unknown query config {str(name_or_path)!r}: not a file, and not one of {known}")
+    path = resolve(name_or_path, QUERY_DIR, "query config", QueryConfigError)
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:

@@ -421,6 +421,13 @@ class GeometricQuery:
             lift = self.config.lift
             draft.steps.append(self._step("lift", lift.duration, mode, width, translated(draft.tcp, lift.height * Z)))
 
+    def _carry(self, draft: _Draft, names: tuple[str, str], durations, pre: np.ndarray, target: np.ndarray) -> None:
+        """Carry the held box: the lift (when leaving a contact), then to ``pre`` and down to ``target``."""
+        closed = self.config.gripper.closed_width
+        self._lift(draft, "hold", closed)
+        draft.steps.append(self._step(names[0], durations[0], "hold", closed, pre))
+        draft.steps.append(self._step(names[1], durations[1], "hold", closed, target))
+
     def _sketch_approach(self, draft: _Draft) -> None:
         action, gripper = draft.action, self.config.gripper
         grasp = self._grasp_config(action.grasp_mode)
@@ -500,7 +507,7 @@ class GeometricQuery:
         return held
 
     def _sketch_table(self, draft: _Draft) -> None:
-        action, gripper, config = draft.action, self.config.gripper, self._section("table", draft)
+        action, config = draft.action, self._section("table", draft)
         held = self._held(draft)
         if config is None or held is None:
             return
@@ -520,10 +527,7 @@ class GeometricQuery:
         # Set the box down square to the table, turned so that the gripper faces away from the base.
         candidates = [box_pose(centre, table.yaw + k * math.pi / 2) @ inverse(held.grasp) for k in range(4)]
         target = max(candidates, key=lambda tcp: outward_alignment(tcp[:3, :3], outward))
-        self._lift(draft, "hold", gripper.closed_width)
-        pre = translated(target, config.approach * Z)
-        draft.steps.append(self._step("pre-place", config.durations[0], "hold", gripper.closed_width, pre))
-        draft.steps.append(self._step("place", config.durations[1], "hold", gripper.closed_width, target))
+        self._carry(draft, ("pre-place", "place"), config.durations, translated(target, config.approach * Z), target)
         reserved = dataclasses.replace(held, destination=(table.name, slot))
 
         def finish(tcp: np.ndarray, t: float) -> tuple[WorldState, bool]:
@@ -533,7 +537,7 @@ class GeometricQuery:
         draft.finish = finish
 
     def _sketch_bin(self, draft: _Draft) -> None:
-        action, gripper, config = draft.action, self.config.gripper, self._section("bin", draft)
+        action, config = draft.action, self._section("bin", draft)
         held = self._held(draft)
         if config is None or held is None:
             return
@@ -545,9 +549,7 @@ class GeometricQuery:
         position = (*point, bin_.rim_z + config.release_height)
         target = transform(level_gripper(outward, -config.tilt), position)
         pre = transform(level_gripper(outward), np.add(position, config.approach * Z))
-        self._lift(draft, "hold", gripper.closed_width)
-        draft.steps.append(self._step("pre-release", config.durations[0], "hold", gripper.closed_width, pre))
-        draft.steps.append(self._step("release", config.durations[1], "hold", gripper.closed_width, target))
+        self._carry(draft, ("pre-release", "release"), config.durations, pre, target)
         draft.finish = lambda tcp, t: (draft.world.with_box(action.box, BoxPlacement(tcp @ held.grasp, "gripper", t)), True)
 
     def _sketch_release(self, draft: _Draft) -> None:

@@ -188,7 +188,7 @@ def solve_admm(problem: OCProblem, blocks: list[ProjectionBlock] | None = None, 
         blocks = default_blocks(problem.robot)
     blocks = list(blocks)
     timings: dict[str, float] = {}
-    B, N = problem.B, problem.N
+    B = problem.B
 
     explicit = x_init is not None or u_init is not None or warm_start is not None
     if not any(b.active for b in blocks) or not explicit:

@@ -91,7 +91,7 @@ def limited(robot):
 def test_admm_with_active_limits(robot, limited):
     problem, stage1, result, options = limited
     limits = robot.planning_limits
-    q, qd, tau = stage1.x[0, :, :7], stage1.x[0, :, 7:], stage1.u[0]
+    qd, tau = stage1.x[0, :, 7:], stage1.u[0]
     assert (qd.abs() > limits.qd_max).any() and (tau.abs() > limits.tau_max).any()  # the limits are active
     assert result.status == ("converged",)
     # The projected trajectory lies inside every box.

@@ -6,7 +6,7 @@ import pytest
 import scipy.integrate
 import torch
 
-from sydebo.contact import (TARGET_BEHIND_BOX, TARGET_OUT_OF_RANGE, ContactConfig, diagnose, push_problem,
+from sydebo.contact import (TARGET_BEHIND_BOX, TARGET_OUT_OF_RANGE, diagnose, push_problem,
                             solve_contact, throw_problem)
 from sydebo.kinematics import frame_pose
 from sydebo.robot import load_robot
