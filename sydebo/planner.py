@@ -44,7 +44,8 @@ from sydebo.search import EdgeCost, RefineResult, Root, SearchConfig, SearchResu
 from sydebo.symbolic import problem_from_scene
 from sydebo.symbolic.errors import SymbolicError
 from sydebo.to import MODES as TO_MODES
-from sydebo.to import ADMMOptions, DDPOptions, OCProblem, default_blocks, solve_admm, solve_ddp
+from sydebo.to.contact_models import matrix_to_quaternion
+from sydebo.to import ADMMOptions, DDPOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm, solve_ddp
 from sydebo.trajectory import RunData, Segment
 
 # The TO mode each query mode is optimised as while its own mode cannot be built from a segment.
@@ -175,6 +176,7 @@ class SegmentSolution:
     admm_iterations: int | None = None
     residuals: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
     limit_excess: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    warm_start: str | None = None  # stage 2: "stage1" or "cubic" (`_Planner._refine_segment`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,7 +291,8 @@ class _Planner:
         self.blocks = default_blocks(robot)
         self.events: list[dict[str, Any]] = []
         self.counts = {"stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
-                       "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0}
+                       "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0,
+                       "stage2_cubic_restarts": 0}
         self.times = {"query": 0.0, "stage1_ddp": 0.0, "stage2_admm": 0.0}
         self._searches = 0
 
@@ -389,17 +392,29 @@ class _Planner:
                 f"which takes at least {float(needed.values):.2f} s at its velocity limit {float(qd_max[joint]):.2f} rad/s")
 
     def _refine_segment(self, piece: SegmentSolution, x0: torch.Tensor) -> SegmentSolution:
+        """DDP-ADMM of one segment from x0, warm-started from its stage-1 solution (the paper's choice) and,
+        if that does not converge, once more from the cubic joint-space interpolation inside the boxes
+        (`sydebo.to.cubic_warm_start`): a stage-1 solution far outside the velocity box can make ADMM diverge."""
         segment = piece.segment
         problem = OCProblem(self.robot, x0, segment.x_goal, segment.N, segment.dt, mode=piece.to_mode)
         x_init = piece.x.clone()
         x_init[0] = x0  # the stage-1 solution started at the query's nominal state
-        result = solve_admm(problem, self.blocks, self.config.admm, x_init=x_init[None], u_init=piece.u[None])
-        self.counts["stage2_admm_calls"] += 1
-        iterations = int(result.admm_iterations[0])
-        self.counts["stage2_admm_iterations"] += iterations
+        result = self._admm(problem, x_init, piece.u)
+        warm_start = "stage1"
+        if result.status[0] != "converged" and set(problem.state_layout) == {"q", "qd"}:
+            self.counts["stage2_cubic_restarts"] += 1
+            x_cubic, u_cubic = cubic_warm_start(problem)
+            result, warm_start = self._admm(problem, x_cubic[0], u_cubic[0]), "cubic"
         residuals = {name: history[:, 0].detach().cpu().numpy() for name, history in result.residuals.items()}
         return SegmentSolution(segment, piece.to_mode, result.x[0], result.u[0], float(result.cost[0]), result.status[0],
-                               float(result.defect[0]), iterations, residuals, self._limit_excess(result.x[0], result.u[0]))
+                               float(result.defect[0]), int(result.admm_iterations[0]), residuals,
+                               self._limit_excess(result.x[0], result.u[0]), warm_start)
+
+    def _admm(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
+        result = solve_admm(problem, self.blocks, self.config.admm, x_init=x_init[None], u_init=u_init[None])
+        self.counts["stage2_admm_calls"] += 1
+        self.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
+        return result
 
     def _limit_excess(self, x: torch.Tensor, u: torch.Tensor) -> dict[str, float]:
         """How far the dynamics-consistent (x, u) leaves each box, relative to its bound (0: inside).
@@ -414,8 +429,15 @@ class _Planner:
         return RefineResult(False, reason=reason)
 
 
-def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, discrete_cost: float) -> Segment:
-    """The optimised pieces of one action joined into one `Segment` (shared boundary knots once)."""
+def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, discrete_cost: float,
+                    held_before, tcp_pose: Callable[[torch.Tensor], np.ndarray]) -> Segment:
+    """The optimised pieces of one action joined into one `Segment` (shared boundary knots once).
+
+    The box in the gripper during the action (held after it, or before it for a release) is recorded in
+    ``object_poses`` at every knot: its pose = TCP(q_k) ∘ grasp, the query's grasp transform, so a placed
+    box is recorded where the refined trajectory left it, not at the query's nominal slot. During a grasp
+    it stands at its pose when the fingers have closed, during a release at its pose when they open (the
+    arm is not exactly still in those stationary segments: ~1 mm)."""
     t, x, u, gripper, residuals, pieces = [], [], [], [], {}, []
     width = gripper_start
     for i, piece in enumerate(edge.segments):
@@ -430,14 +452,27 @@ def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, disc
         residuals.update({f"{s.name}/{block}": history for block, history in piece.residuals.items()})
         pieces.append({"name": s.name, "mode": s.mode, "to_mode": piece.to_mode, "N": s.N, "dt": s.dt,
                        "status": piece.status, "cost": piece.cost, "defect": piece.defect,
-                       "admm_iterations": piece.admm_iterations, "limit_excess": dict(piece.limit_excess)})
+                       "admm_iterations": piece.admm_iterations, "warm_start": piece.warm_start,
+                       "limit_excess": dict(piece.limit_excess)})
     x = np.concatenate(x)
     statuses = {p["status"] for p in pieces}
     request = edge.request
     carrying = any(p.segment.mode in _CARRYING_MODES for p in edge.segments)
     nq = x.shape[1] // 2
+    held_after = request.world.held
+    held = held_after or held_before
+    object_poses = {}
+    if held is not None:
+        box = tcp_pose(torch.from_numpy(x[:, :nq])) @ held.grasp
+        if held_before is None:  # a grasp: the box stands still until the fingers have closed
+            box = np.broadcast_to(box[-1], box.shape)
+        elif held_after is None:  # a release: the box stays where the hand put it down
+            box = np.broadcast_to(box[0], box.shape)
+        quaternion = matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(box[:, :3, :3]))).numpy()
+        object_poses[held.name] = np.concatenate((box[:, :3, 3], quaternion), 1)
     return Segment(action=request.action.name, t=np.concatenate(t), q=x[:, :nq], qd=x[:, nq:], tau=np.concatenate(u),
                    gripper=np.concatenate(gripper), held_object=request.action.box if carrying else None,
+                   object_poses=object_poses,
                    cost=edge.cost, status="converged" if statuses == {"converged"} else ",".join(sorted(statuses)),
                    residuals=residuals,
                    info={"subtask": subtask, "stage": edge.stage, "discrete_cost": discrete_cost, "wait": request.wait,
@@ -521,11 +556,11 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     results = {id(t): r for t, r in searches}
     plans = []
     for subtasks, solutions, cost in candidates:
-        segments, gripper = [], planner.query.config.gripper.open_width
+        segments, gripper, held = [], planner.query.config.gripper.open_width, None
         for k, solution in enumerate(solutions):
             for node, edge in zip(solution.path[1:], solution.payloads):
-                segments.append(_action_segment(edge, gripper, k, node.discrete_cost))
-                gripper = edge.segments[-1].segment.gripper_width
+                segments.append(_action_segment(edge, gripper, k, node.discrete_cost, held, planner.query.tcp_pose))
+                gripper, held = edge.segments[-1].segment.gripper_width, edge.request.world.held
         search_cost = sum(s.search_cost - s.path[0].g for s in solutions)
         entries = [_subtask_entry(t, results.get(id(t)), s) for t, s in zip(subtasks, solutions)]
         report = (f"solved: {len(segments)} actions in {len(subtasks)} subtask(s), total cost {cost:.6g}"

@@ -5,6 +5,7 @@ the other tests run stage 1 only.
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from sydebo.symbolic import problem_from_scene
 from sydebo.to import DDPOptions
 
 QUICK = PlannerConfig(dt=0.05, ddp=DDPOptions(max_iterations=30))
+QUICK_YAML = Path(__file__).resolve().parents[1] / "experiments/configs/planner_quick.yaml"
 STAGE1 = dataclasses.replace(QUICK, refine=False)
 
 
@@ -72,7 +74,7 @@ def test_segments_are_continuous(refined):
     assert np.abs(refined.segments[0].q[0]).max() == 0.0  # the robot starts at rest at q = 0
 
 
-def test_refined_segments_are_dynamically_consistent(refined, robot, pin_model, pin_data):
+def check_dynamics_per_knot(plan_, robot, pin_model, pin_data, every: int = 4) -> None:
     """Knot by knot: our RK4 and an independent Pinocchio-ABA RK4 from each knot reach the next.
 
     A whole segment re-simulated open loop is not a usable check: the free arm amplifies a 1e-9
@@ -87,27 +89,67 @@ def test_refined_segments_are_dynamically_consistent(refined, robot, pin_model, 
         return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     worst_ours = worst_pin = 0.0
-    for s in refined.segments:
+    for s in plan_.segments:
         x = np.hstack([s.q, s.qd])
         ours = rk4_step(robot, torch.from_numpy(x[:-1]), torch.from_numpy(s.tau), torch.from_numpy(s.dt)[:, None]).numpy()
         worst_ours = max(worst_ours, np.abs(ours - x[1:]).max())
-        k = np.arange(0, s.n_intervals, 4)  # every 4th interval keeps Pinocchio's Python loop short
+        k = np.arange(0, s.n_intervals, every)  # every few intervals keeps Pinocchio's Python loop short
         pin = np.array([pin_rk4(x[i], s.tau[i], s.dt[i]) for i in k])
         worst_pin = max(worst_pin, np.abs(pin - x[k + 1]).max())
     assert worst_ours <= 1e-8
     assert worst_pin <= 1e-6
 
 
-def test_limits_after_refinement(refined, robot):
+def check_limits(plan_, robot) -> None:
     limits = robot.planning_limits
-    for s in refined.segments:
-        assert np.all(np.abs(s.q) <= limits.q_max.numpy() + 1e-9)
-        assert np.all(np.abs(s.tau) <= limits.tau_max.numpy() * 1.001)
+    for s in plan_.segments:
+        # a segment chained after a converged one may start up to ADMM's eps_abs past a joint bound
+        assert np.all(np.abs(s.q) <= limits.q_max.numpy() + 1e-4), s.action
+        assert np.all(np.abs(s.tau) <= limits.tau_max.numpy() * 1.001), s.action
         # x̄ is inside the box and x within ADMM's primal tolerance of it (eps 1e-4 summed over knots)
-        assert np.all(np.abs(s.qd) <= limits.qd_max.numpy() * 1.005)
+        assert np.all(np.abs(s.qd) <= limits.qd_max.numpy() * 1.005), s.action
         assert all(p["limit_excess"]["qd"] <= 5e-3 for p in s.info["pieces"])
         assert all(len(history) >= 1 for history in s.residuals.values())
+
+
+def final_box_positions(plan_) -> dict[str, np.ndarray]:
+    """Each moved box's last recorded world position (the plan's object poses)."""
+    final = {}
+    for s in plan_.segments:
+        for name, poses in s.object_poses.items():
+            final[name] = poses[-1, :3]
+    return final
+
+
+def check_boxes_on_tables(scene, plan_, expected: dict[str, str]) -> None:
+    """Every box in ``expected`` ends resting on that table (centre over its top, bottom on it)."""
+    final = final_box_positions(plan_)
+    tables = {t.name: t for t in scene.tables}
+    sizes = {b.name: b.size for b in scene.boxes}
+    for box, table in expected.items():
+        position = final[box]
+        assert tables[table].contains_xy(position[:2]), (box, table, position)
+        assert abs(position[2] - sizes[box][2] / 2 - tables[table].top_z) <= 0.01, (box, table, position)
+
+
+def test_refined_segments_are_dynamically_consistent(refined, robot, pin_model, pin_data):
+    check_dynamics_per_knot(refined, robot, pin_model, pin_data)
+
+
+def test_limits_after_refinement(refined, robot):
+    check_limits(refined, robot)
     assert any(key.endswith("/joint_velocity") for key in refined.segments[0].residuals)
+
+
+def test_held_boxes_are_recorded_and_end_on_their_tables(scene, refined):
+    check_boxes_on_tables(scene, refined, {"box_1": "table_2", "box_0": "table_1"})
+    grasp, move, release = refined.segments[1], refined.segments[2], refined.segments[3]
+    assert set(move.object_poses) == {"box_1"} and set(release.object_poses) == {"box_1"}
+    # the grasp starts where the box stood; the box stays put while the gripper opens
+    start = {b.name: np.array(b.position) for b in scene.boxes}["box_1"]
+    assert np.abs(grasp.object_poses["box_1"][0, :3] - start).max() <= 0.01
+    assert np.abs(release.object_poses["box_1"] - release.object_poses["box_1"][0]).max() <= 1e-9
+    assert refined.continuity(atol=1e-9) == []  # object poses continue across segments too
 
 
 def test_plan_metadata_statistics_and_modes(refined, robot):
@@ -192,12 +234,29 @@ def test_config_from_yaml_mapping():
 
 
 @pytest.mark.slow
-def test_real_clutter_first_subtask_stage1(robot):
+def test_real_clutter_stage1(robot):
     """The paper's clutter scene, stage 1 only at dt 0.05: the 24-action plan sorting both red boxes."""
     scene = load_scene("clutter")
     result = plan(scene, config=STAGE1, robot=robot)
     assert result.solved, result.explain()
     assert len(result.actions) == 24 and replay_reaches_goal(scene, result.actions)
+
+
+@pytest.mark.slow
+def test_real_clutter_refined(robot, pin_model, pin_data):
+    """The paper's clutter scene with stage 2 (planner_quick.yaml, about 2 min on 2 cores): 24 actions,
+    both red boxes on the goal table and the four black ones on the free table, every segment dynamically
+    consistent, inside the limits and continuous."""
+    torch.set_num_threads(1)
+    scene = load_scene("clutter")
+    result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
+    assert result.solved, result.explain()
+    assert len(result.actions) == 24 and replay_reaches_goal(scene, result.actions)
+    assert all(s.info["stage"] == 2 and s.status == "converged" for s in result.segments)
+    assert result.continuity(atol=1e-9) == []
+    check_dynamics_per_knot(result, robot, pin_model, pin_data, every=8)
+    check_limits(result, robot)
+    check_boxes_on_tables(scene, result, {"box_0": "table_1", "box_5": "table_1", **{f"box_{i}": "table_2" for i in range(1, 5)}})
 
 
 def test_segments_too_short_for_the_velocity_box_are_rejected_before_admm(scene, robot):

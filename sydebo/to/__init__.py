@@ -16,10 +16,11 @@ from .ddp import DDPOptions, solve_ddp
 from .models import ArmModel, DynamicsModel, LinearModel
 from .problem import MODES, OCProblem
 from .result import TOResult
+from .warm_start import cubic_warm_start
 
 __all__ = [
     "ADMMOptions", "ArmModel", "BoxBlock", "CONTACT_MODES", "DDPOptions", "DynamicsModel", "FrictionConeBlock",
     "HoldModel", "LinearModel", "MODES", "OCProblem", "ProjectionBlock", "Proximal", "PushModel", "QuadraticCost",
-    "TOResult", "ThrowModel", "contact_blocks", "default_blocks", "joint_position_box", "joint_velocity_box",
+    "TOResult", "ThrowModel", "contact_blocks", "cubic_warm_start", "default_blocks", "joint_position_box", "joint_velocity_box",
     "normal_force_block", "solve_admm", "solve_ddp", "torque_box",
 ]
