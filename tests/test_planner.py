@@ -272,3 +272,64 @@ def test_segments_too_short_for_the_velocity_box_are_rejected_before_admm(scene,
     assert planner._too_short(SimpleNamespace(x_goal=goal, N=25, dt=0.1), x0) is None  # 2.5 s
     reason = planner._too_short(SimpleNamespace(x_goal=goal, N=15, dt=0.1), x0)  # 1.5 s
     assert reason is not None and "joint 1 must move 2.000 rad in 1.50 s" in reason and "2.00 s" in reason
+
+
+@pytest.mark.slow
+def test_real_conveyor_refined(robot, pin_model, pin_data):
+    """The paper's conveyor scene with stage 2 (planner_quick.yaml, 2-4 min on 2 cores): all 9 boxes to their
+    bins (box_0 and box_7 thrown, box_4 pushed), each belt box grasped where the belt has carried it by
+    then, thrown boxes landing in bin_3 by an independent ballistic integration of the refined release."""
+    from sydebo.kinematics import frame_pose
+    from sydebo.query.geometry import base_pose
+
+    torch.set_num_threads(1)
+    scene = load_scene("conveyor")
+    result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
+    assert result.solved, result.explain()
+    assert len(result.actions) == 32 and replay_reaches_goal(scene, result.actions)
+    verbs = [a.split()[0][1:] for a in result.actions]
+    assert verbs.count("throw") == 2 and verbs.count("push") == 1
+    assert [a for a in result.actions if a.startswith("(push")] == ["(push iiwa box_4 bin_0)"]
+    assert all(s.info["stage"] == 2 and s.status == "converged" for s in result.segments)
+    assert result.continuity(atol=1e-9) == []
+    check_dynamics_per_knot(result, robot, pin_model, pin_data, every=8)
+    check_limits(result, robot)
+    boxes = {b.name: b for b in scene.boxes}
+    velocity = np.array(scene.belt.velocity)
+    for s in result.segments:
+        if s.action.startswith("(grasp"):  # the box stands where the belt has carried it at the grasp
+            (name,) = s.object_poses
+            expected = np.array(boxes[name].position) + velocity * s.t[-1]
+            assert np.linalg.norm(s.object_poses[name][-1, :2] - expected[:2]) <= 0.01, (s.action, name)
+    base = base_pose(scene)
+    bins = {b.name: b for b in scene.bins}
+    for s in result.segments:
+        if not s.action.startswith("(throw"):
+            continue
+        name = s.action.split()[2].rstrip(")")
+        swing = [p for p in s.info["pieces"] if p["name"] == "swing"][0]
+        k = [p["name"] for p in s.info["pieces"]].index("swing")
+        k_release = sum(p["N"] for p in s.info["pieces"][: k + 1])  # the swing's last knot in the joined segment
+        assert swing["status"] == "converged"
+        q, qd = torch.from_numpy(s.q[k_release]), torch.from_numpy(s.qd[k_release])
+        grasp = np.linalg.inv(base @ frame_pose(robot, q, "wsg_tcp").numpy()) @ pose_matrix(s.object_poses[name][k_release])
+        eps = 1e-6
+        ends = [(base @ frame_pose(robot, q + sign * eps * qd, "wsg_tcp").numpy() @ grasp)[:3, 3] for sign in (1, -1)]
+        position, v = ends[0] / 2 + ends[1] / 2, (ends[0] - ends[1]) / (2 * eps)
+        bin_3 = bins["bin_3"]
+        dt = 1e-4
+        while position[2] > bin_3.rim_z or v[2] > 0:  # semi-implicit Euler until it falls to rim height
+            v[2] -= 9.81 * dt
+            position = position + v * dt
+        local = np.abs(position[:2] - np.array(bin_3.centre))
+        assert local[0] < bin_3.size[1] / 2 and local[1] < bin_3.size[0] / 2, (s.action, position)
+
+
+def pose_matrix(pose7: np.ndarray) -> np.ndarray:
+    """(x, y, z, qw, qx, qy, qz) -> 4x4."""
+    from sydebo.to.contact_models import quaternion_to_matrix
+
+    matrix = np.eye(4)
+    matrix[:3, :3] = quaternion_to_matrix(torch.from_numpy(pose7[3:])).numpy()
+    matrix[:3, 3] = pose7[:3]
+    return matrix

@@ -353,6 +353,37 @@ def test_throw_release_lands_the_box_in_the_far_bin(conveyor, conveyor_query, ro
     assert torch.equal(swing.goal_qd, release.qd) and torch.equal(follow.start_qd, release.qd)
     assert swing.gripper_width < follow.gripper_width  # the gripper opens at the release
     assert throw.world.boxes["box_0"].where == "bin_3" and throw.world.held is None and not throw.robot.at_contact
+    # inside the velocity box, and placed for a uniform acceleration over the swing and deceleration after it
+    limits = robot.planning_limits
+    assert float((release.qd.abs() / limits.qd_max).max()) == pytest.approx(release.speed_ratio, rel=1e-9)
+    assert release.speed_ratio <= conveyor_query.config.throw.max_speed_ratio
+    windup = segment(throw, "windup")
+    torch.testing.assert_close(windup.goal_q, release.q - release.qd * swing.duration / 2)
+    torch.testing.assert_close(follow.goal_q, release.q + release.qd * follow.duration / 2)
+    assert bool((follow.goal_q.abs() <= limits.q_max).all()) and bool((windup.goal_q.abs() <= limits.q_max).all())
+
+
+def test_release_seed_of_the_wrong_length_is_named(conveyor, robot):
+    config = load_query_config("conveyor")
+    bad = dataclasses.replace(config, throw=dataclasses.replace(config.throw, release_seed=(0.0, 1.0)))
+    with pytest.raises(QueryError, match="release_seed has 2 joint values"):
+        GeometricQuery(conveyor, robot, bad)
+
+
+def test_min_max_solution_against_random_solutions():
+    """min ||y||_inf s.t. A y = b: no other solution (particular + null-space samples) has a smaller max."""
+    from sydebo.query.geometry import min_max_solution
+
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(3, 7)), rng.normal(size=3)
+    y = min_max_solution(A, b)
+    np.testing.assert_allclose(A @ y, b, atol=1e-9)
+    best = np.abs(y).max()
+    assert best < np.abs(np.linalg.pinv(A) @ b).max()  # strictly better than the least 2-norm one here
+    null = np.linalg.svd(A)[2][3:]
+    others = np.linalg.pinv(A) @ b + rng.normal(size=(20000, 4)) @ null
+    assert np.abs(others).max(1).min() >= best - 1e-9
+    assert min_max_solution(np.zeros((3, 7)), np.ones(3)) is None  # no solution
 
 
 # ------------------------------------------------------------------------------------------------

@@ -50,12 +50,13 @@ push:
   durations: [2.0, 1.0]    # move-to-push [2, 1] s, then the wait for the box (notes §4.4)
   stroke_duration: 1.0     # push: one 1 s stroke
 throw:
-  # Wind-up and stop: the TCP poses of the authors' joint keyframes init_config / goal_config (notes §4.5)
-  # on this robot. Release: chosen on a grid of poses and launch angles for the smallest nominal joint
-  # speed relative to the planning limits (still about 1.7x: a 1.6 m throw is hard for the IIWA7 limits;
-  # the contact-modes optimiser refines the release state).
-  windup: {radius: 0.37, height: 0.34, elevation: -1.54}
-  release: {radius: 0.75, height: 0.60, elevation: -0.4}
-  stop: {radius: 0.82, height: 0.99, elevation: 0.93}
+  # Release: on a grid of TCP poses in the throw plane (radius 0.35-0.95 m, height 0.1-1.1 m, elevation
+  # -1.2..1.2 rad) and launch angles (0-1.3 rad), the one whose box launch velocity the joints reach with the
+  # smallest largest speed relative to the planning limits: 0.80x (the authors' keyframe poses needed
+  # 1.5x). Its IK starts from that solution's joint vector (other branches need up to 1.15x). Wind-up and
+  # follow-through follow from it in joint space.
+  release: {radius: 0.90, height: 0.20, elevation: -1.0}
   launch_angle: 1.0
-  durations: [2.0, 1.0, 1.0]  # throw [2, 1] s (notes §4.3), plus a 1 s follow-through to the stop
+  max_speed_ratio: 0.95
+  release_seed: [0.18, 1.15, -0.57, -0.68, 0.65, 0.84, -0.22]  # the grid's IK solution (the 0.80x branch)
+  durations: [2.0, 1.0, 1.0]  # throw [2, 1] s (notes §4.3), plus a 1 s follow-through to rest

@@ -211,16 +211,21 @@ class ThrowPoseConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ThrowConfig:
-    """Throwing into a far bin: wind up, swing to the nominal release pose (the box leaves the gripper at
-    the end of the swing, with the ballistic velocity of ``launch_angle`` that lands it on the bin's opening
-    centre), then follow through to a stop. ``durations``: [wind-up, swing, follow-through]. The contact-
-    modes optimiser refines the release state; these poses are its starting point."""
+    """Throwing into a far bin: wind up, swing to the nominal ``release`` pose (the box leaves the gripper
+    at the end of the swing, with the ballistic velocity of ``launch_angle`` that lands it on the bin's
+    opening centre), then follow through to rest. ``durations``: [wind-up, swing, follow-through]. The
+    release joint velocity is the one of least largest limit-scaled speed; a throw that needs more than
+    ``max_speed_ratio`` of the velocity limits is pruned. ``release_seed``: the joint vector the release's
+    IK starts from (the ratio depends on the arm's branch there; None: the previous waypoint's). Wind-up and follow-through are placed in joint
+    space from the release state (uniform acceleration over the swing, uniform deceleration after it;
+    `GeometricQuery._throw_releases`). The contact-modes optimiser refines the release state; this is its
+    starting point."""
 
-    windup: ThrowPoseConfig
     release: ThrowPoseConfig
-    stop: ThrowPoseConfig
     launch_angle: float = _field("angle")
     durations: tuple[float, ...] = _field("durations")
+    max_speed_ratio: float = _field("fraction", default=0.95)
+    release_seed: tuple[float, ...] | None = None  # IK seed of the release: the arm's branch sets the speed ratio
 
 
 @dataclasses.dataclass(frozen=True)

@@ -188,6 +188,18 @@ def ballistic_launch(start, target, launch_angle: float, gravity: float) -> tupl
     return velocity, distance / (speed * math.cos(launch_angle))
 
 
+def min_max_solution(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """The y of least largest entry, min ||y||_inf subject to A y = b (``A [m, n]``, ``b [m]``), by the
+    linear programme min t s.t. A y = b, -t <= y_j <= t; None when A y = b has no solution."""
+    from scipy.optimize import linprog
+
+    m, n = A.shape
+    bounds_rows = np.hstack((np.vstack((np.eye(n), -np.eye(n))), -np.ones((2 * n, 1))))
+    result = linprog(np.r_[np.zeros(n), 1.0], A_ub=bounds_rows, b_ub=np.zeros(2 * n), A_eq=np.hstack((A, np.zeros((m, 1)))),
+                     b_eq=b, bounds=[(None, None)] * n + [(0, None)], method="highs")
+    return result.x[:n] if result.status == 0 else None
+
+
 __all__ = [
     "ballistic_launch",
     "base_pose",
@@ -198,6 +210,7 @@ __all__ = [
     "horizontal_distance",
     "horizontal_unit",
     "inverse",
+    "min_max_solution",
     "level_gripper",
     "moved_along",
     "outward_alignment",

@@ -22,6 +22,7 @@ move-to-free-table
 move-to-bin            [lift: hold], pre-release: hold, release: hold           --
 release                open: hold (arm still, fingers open)                    box on table / in bin
 throw                  [lift: hold], windup: hold, swing: throw, follow: free   box in the far bin
+                       (wind-up and follow-through placed in joint space)
 move-to-push           [lift: free], pre-push: free, push-start: free,          unchanged
                        [wait: free, arm still until the box arrives]
 push                   stroke: push                                            box in the bin
@@ -57,6 +58,7 @@ from .geometry import (
     horizontal_unit,
     inverse,
     level_gripper,
+    min_max_solution,
     moved_along,
     outward_alignment,
     radial,
@@ -332,6 +334,9 @@ class GeometricQuery:
         self.robot = robot
         self.config = config or default_query_config(scene.scenario)
         robot.frame(self.config.ik.frame)  # unknown frame -> KeyError naming the known ones
+        throw = self.config.throw
+        if throw is not None and throw.release_seed is not None and len(throw.release_seed) != robot.nq:
+            raise QueryError(f"throw.release_seed has {len(throw.release_seed)} joint values; robot {robot.name!r} has {robot.nq}")
         self.base = base_pose(scene)
         self.base_inverse = inverse(self.base)
         self._slots: dict[str, np.ndarray] = {}
@@ -377,8 +382,8 @@ class GeometricQuery:
         for draft in drafts:
             self._sketch(draft)
         self._solve_waypoints(drafts)
-        self._retime(drafts)
         self._throw_releases([d for d in drafts if d.failure is None and d.throw is not None])
+        self._retime(drafts)
         return self._assemble(drafts)
 
     # -- sketching: waypoints and timing per action kind ----------------------------------------
@@ -397,6 +402,11 @@ class GeometricQuery:
         the box has arrived), or the fixed ``knots_per_segment`` for motions."""
         N, dt = self._knots(duration, target is not None, _ceil if wait else round)
         return _Step(name, mode, N, dt, width, target, nominal=(N, dt))
+
+    def _joint_step(self, name: str, duration: float, mode: str, width: float) -> _Step:
+        """A motion whose goal is set in joint space later (``step.q``; no IK waypoint)."""
+        N, dt = self._knots(duration, True, round)
+        return _Step(name, mode, N, dt, width, None, nominal=(N, dt))
 
     def _knots(self, duration: float, motion: bool, rounding: Callable[[float], int]) -> tuple[int, float]:
         """(N, dt) for a segment of ``duration``: the fixed knot count for motions if configured, else
@@ -595,9 +605,13 @@ class GeometricQuery:
             return
         self._lift(draft, "hold", gripper.closed_width)
         durations = config.durations
-        draft.steps.append(self._step("windup", durations[0], "hold", gripper.closed_width, plane_pose(config.windup)))
-        draft.steps.append(self._step("swing", durations[1], "throw", gripper.closed_width, release))
-        draft.steps.append(self._step("follow-through", durations[2], "free", gripper.open_width, plane_pose(config.stop)))
+        # wind-up and follow-through are placed in joint space once the release velocity is known
+        draft.steps.append(self._joint_step("windup", durations[0], "hold", gripper.closed_width))
+        swing = self._step("swing", durations[1], "throw", gripper.closed_width, release)
+        if config.release_seed is not None:
+            swing.q = torch.as_tensor(config.release_seed, dtype=self.robot.dtype, device=self.robot.device)
+        draft.steps.append(swing)
+        draft.steps.append(self._joint_step("follow-through", durations[2], "free", gripper.open_width))
         draft.throw = dict(target=target_point, grasp=held.grasp, swing=len(draft.steps) - 2)
         height = self.scene.box(action.box).size[2]
         landed = box_pose((*target_point[:2], bin_.bottom_z + height / 2), bin_.yaw)
@@ -796,30 +810,59 @@ class GeometricQuery:
         return changed
 
     def _throw_releases(self, drafts: list[_Draft]) -> None:
-        """Joint velocity at each throw's release: the qd of least limit-scaled norm giving the box centre its
-        launch velocity."""
+        """Each throw's release joint velocity and its wind-up and follow-through in joint space.
+
+        The release velocity is the qd of least *largest* limit-scaled speed, min_qd max_j |qd_j| / qd_max,j
+        subject to J_box qd = v_launch (a linear programme): the velocity box bounds each joint
+        separately, so this is the release the limits allow most easily (the least 2-norm solution
+        needed 1.5-2x the limits on the conveyor scene where this one needs 0.8x). A release above
+        ``throw.max_speed_ratio`` of the limits is pruned. The swing accelerates uniformly from rest at
+        the wind-up, q_w = q_r - qd_r T_swing / 2, and the follow-through decelerates uniformly to rest at
+        q_s = q_r + qd_r T_follow / 2; both must lie inside the joint box."""
         if not drafts:
             return
+        config = self.config.throw
         q = torch.stack([d.steps[d.throw["swing"]].q for d in drafts])
         jacobian = frame_jacobian(self.robot, q, self.config.ik.frame).detach().cpu().numpy()  # base axes
         tcp = self.tcp_pose(q)
-        qd_max = self.robot.planning_limits.qd_max.detach().cpu().numpy()
+        limits = self.robot.planning_limits
+        qd_max, q_max = limits.qd_max.detach().cpu().numpy(), limits.q_max.detach().cpu().numpy()
         for draft, jac, pose in zip(drafts, jacobian, tcp):
             info = draft.throw
             # Launch from where the IK solution holds the box (within the IK tolerance of the nominal pose).
             position = (pose @ info["grasp"])[:3, 3]
-            launch = ballistic_launch(position, info["target"], self.config.throw.launch_angle, self.config.gravity)
+            launch = ballistic_launch(position, info["target"], config.launch_angle, self.config.gravity)
             if launch is None:
                 draft.fail(f"{draft.action.place}'s opening lies above the launch line from the reached release point")
                 continue
             info.update(tcp_pose=pose, position=position, velocity=launch[0], flight_time=launch[1])
             lever = self.base_inverse[:3, :3] @ (position - pose[:3, 3])
             box_jacobian = jac[:3] - np.cross(lever, jac[3:].T).T  # v_box = v_tcp + w x r = (J_v - [r]x J_w) qd
-            velocity = self.base_inverse[:3, :3] @ launch[0]
-            # Least norm in units of the velocity limits: each joint takes its share of its own limit.
-            qd = qd_max * (np.linalg.pinv(box_jacobian * qd_max) @ velocity)
-            info["qd"] = torch.as_tensor(qd, dtype=self.robot.dtype, device=self.robot.device)
-            info["speed_ratio"] = float(np.abs(qd / qd_max).max())
+            scaled = min_max_solution(box_jacobian * qd_max, self.base_inverse[:3, :3] @ launch[0])
+            if scaled is None:
+                draft.fail("no joint velocity at the release point gives the box its launch velocity (singular arm)")
+                continue
+            qd = qd_max * scaled
+            info["speed_ratio"] = ratio = float(np.abs(scaled).max())
+            if ratio > config.max_speed_ratio:
+                draft.fail(f"the throw into {draft.action.place} needs {ratio:.2f}x the joint velocity limits at the "
+                           f"release (at most {config.max_speed_ratio:.2f}x allowed): launch speed "
+                           f"{np.linalg.norm(launch[0]):.2f} m/s")
+                continue
+            swing, follow = draft.steps[info["swing"]], draft.steps[info["swing"] + 1]
+            windup = draft.steps[info["swing"] - 1]
+            q_release = swing.q.detach().cpu().numpy()
+            for step, q_step in ((windup, q_release - qd * swing.duration / 2), (follow, q_release + qd * follow.duration / 2)):
+                outside = np.flatnonzero(np.abs(q_step) > q_max)
+                if outside.size:
+                    j = int(outside[0])
+                    draft.fail(f"the throw's {step.name} would put joint {j + 1} at {q_step[j]:.3f} rad, outside its "
+                               f"limit {q_max[j]:.2f} rad")
+                    break
+                step.q = torch.as_tensor(q_step, dtype=self.robot.dtype, device=self.robot.device)
+                step.target = self.tcp_pose(step.q)  # the pose it reaches, as for IK waypoints
+            if draft.failure is None:
+                info["qd"] = torch.as_tensor(qd, dtype=self.robot.dtype, device=self.robot.device)
 
     # -- results -------------------------------------------------------------------------------
     def _assemble(self, drafts: list[_Draft]) -> list[MotionRequest]:
