@@ -1,10 +1,12 @@
-"""Command line: ``python -m sydebo demo``, ``python -m sydebo plan`` and ``python -m sydebo figures``.
+"""Command line: ``python -m sydebo demo``, ``plan``, ``track`` and ``figures``.
 
 The demo runs the main job on the embedded default scene. Until the planner lands it is a batched
 closed-loop rollout of the IIWA7 (computed-torque control to random joint goals, RK4 with the torch
 dynamics), written to a run folder. ``plan`` runs the bilevel planner (`sydebo.planner`) on a scene and
-writes its run folder, ``plan.json`` and ``actions.txt`` (the action table). ``figures`` re-runs the
-figure notebooks (`sydebo.figures`) and writes their PNG and PDF files.
+writes its run folder, ``plan.json`` and ``actions.txt`` (the action table). ``track`` executes a run
+folder's plan on MuJoCo (`sydebo.sim.track_run`) with and without feed-forward and adds the tracking
+tables to the folder. ``figures`` re-runs the figure notebooks (`sydebo.figures`) and writes their PNG
+and PDF files.
 """
 
 from __future__ import annotations
@@ -140,6 +142,39 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_track(args: argparse.Namespace) -> int:
+    """Exit status 0: every segment followed (with feed-forward, or PD only where that is all that
+    ran); 1: some segment not followed (listed); 2: the run folder or the options are unusable."""
+    from .records import TRACKING_CSV, TRACKING_FILE, TRACKING_JSON, RunRecordError
+    from .sim import SimConfig, SimError, track_run
+
+    settings = [f for f, skip in ((True, args.no_feedforward), (False, args.no_pd)) if not skip]
+    try:
+        config = SimConfig(joint_damping=args.joint_damping, integrator=args.integrator,
+                           payload_model=not args.no_payload_model)
+        reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only)
+    except (RunRecordError, SimError) as error:
+        print(f"track: {error}", file=sys.stderr)
+        return 2
+    first = next(iter(reports.values()))
+    print(f"tracked {args.run_dir}: {len(first.segments)} segments, {first.t[-1] - first.t[0]:.2f} s on MuJoCo at "
+          f"{1 / config.timestep:.0f} Hz (kp {config.kp:g}, kd {config.kd:g}, joint damping {config.joint_damping}, "
+          f"held box {'in' if config.payload_model else 'not in'} the controller's model)")
+    print(f"{'controller':<18}{'fingertip mean':>15}{'fingertip max':>15}{'joint max':>13}  not followed")
+    for feedforward, report in reports.items():
+        failed = int((~report.segments["followed"]).sum())
+        print(f"{'PD + feed-forward' if feedforward else 'PD only':<18}{report.fingertip_error_mean * 1e3:>12.3f} mm"
+              f"{report.fingertip_error_max * 1e3:>12.3f} mm{report.joint_error_max * 1e3:>8.2f} mrad  "
+              f"{failed} of {len(report.segments)}")
+    for feedforward, report in reports.items():
+        for row in report.segments[~report.segments["followed"]].itertuples(index=False):
+            print(f"not followed ({'PD + feed-forward' if feedforward else 'PD only'}): segment {row.segment} "
+                  f"{row.action}: {row.reason}")
+    folder = Path(args.run_dir).resolve()
+    print(f"written {', '.join(str(folder / name) for name in (TRACKING_FILE, TRACKING_CSV, TRACKING_JSON))}")
+    return 0 if first.followed else 1
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -178,6 +213,20 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--config", help="planner config YAML (sydebo.planner.PlannerConfig)")
     planner.add_argument("--out", help="run folder (default: runs/plan-SCENE-TIMESTAMP)")
     planner.set_defaults(handler=cmd_plan)
+    tracker = sub.add_parser("track", help="execute a run folder's plan on MuJoCo and add the tracking results to it")
+    tracker.add_argument("run_dir", help="run folder written by `plan` (or sydebo.records.write_run)")
+    only = tracker.add_mutually_exclusive_group()
+    only.add_argument("--no-feedforward", action="store_true", help="PD only (skip the run with feed-forward)")
+    only.add_argument("--no-pd", action="store_true", help="with feed-forward only (skip the PD-only run)")
+    tracker.add_argument("--joint-damping", choices=("zero", "urdf"), default="zero",
+                         help="plant joint damping: zero (as the planning model, default) or the URDF's, compensated")
+    tracker.add_argument("--integrator", choices=("euler", "implicitfast", "rk4"), default="euler",
+                         help="MuJoCo integrator (default euler)")
+    tracker.add_argument("--no-payload-model", action="store_true",
+                         help="leave the held box out of the controller's model (its weight becomes a disturbance)")
+    tracker.add_argument("--mcap-only", action="store_true",
+                         help="accept a folder with run.mcap but no summary.parquet or replay.html")
+    tracker.set_defaults(handler=cmd_track)
     figures = sub.add_parser("figures", help="regenerate the paper figures (PNG and PDF) by running the notebooks")
     figures.add_argument("--out", default="figures", help="figure folder (default: figures)")
     figures.add_argument("--small", action="store_true", help="the notebooks' small test-size parameters")

@@ -466,6 +466,8 @@ def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, disc
         box = tcp_pose(torch.from_numpy(x[:, :nq])) @ held.grasp
         if held_before is None:  # a grasp: the box stands still until the fingers have closed
             box = np.broadcast_to(box[-1], box.shape)
+        elif request.throw is not None:  # carried to the release, then ballistic
+            box = _thrown(box, x, t, edge, held, request.world.boxes[held.name].pose[2, 3], tcp_pose)
         elif held_after is None:  # a release: the box stays where the hand put it down
             box = np.broadcast_to(box[0], box.shape)
         quaternion = matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(box[:, :3, :3]))).numpy()
@@ -477,6 +479,32 @@ def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, disc
                    residuals=residuals,
                    info={"subtask": subtask, "stage": edge.stage, "discrete_cost": discrete_cost, "wait": request.wait,
                          "pieces": pieces})
+
+
+def _thrown(box: np.ndarray, x: np.ndarray, t: list, edge: EdgeSolution, held, rest_z: float,
+            tcp_pose: Callable[[torch.Tensor], np.ndarray], gravity: float = 9.81) -> np.ndarray:
+    """Box poses [K, 4, 4] over a throw: carried (``box``) up to the swing's last knot, then a ballistic
+    flight from the refined release state (velocity from TCP(q ± ε q̇) ∘ grasp) until it comes down to
+    ``rest_z`` (its centre height in the bin), where it stays."""
+    names = [piece.segment.name for piece in edge.segments]
+    release = sum(piece.segment.N for piece in edge.segments[: names.index("swing") + 1])
+    nq = x.shape[1] // 2
+    q, qd, eps = torch.from_numpy(x[release, :nq]), torch.from_numpy(x[release, nq:]), 1e-6
+    ahead, behind = (tcp_pose(q + sign * eps * qd) @ held.grasp for sign in (1.0, -1.0))
+    velocity = (ahead[:3, 3] - behind[:3, 3]) / (2 * eps)
+    times = np.concatenate(t)
+    flight = times[release:] - times[release]
+    position = box[release, :3, 3] + velocity * flight[:, None]
+    position[:, 2] -= 0.5 * gravity * flight**2
+    falling = (velocity[2] - gravity * flight) < 0
+    landed = np.flatnonzero(falling & (position[:, 2] <= rest_z))
+    if landed.size:  # stays where it came down
+        position[landed[0]:] = position[landed[0]]
+        position[landed[0]:, 2] = rest_z
+    out = box.copy()
+    out[release:] = box[release]
+    out[release:, :3, 3] = position
+    return out
 
 
 def _subtask_entry(task, result: SearchResult | None, solution: Solution | None) -> dict[str, Any]:

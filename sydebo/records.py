@@ -13,16 +13,22 @@ A run folder holds
   torque, residuals at the last ADMM iteration), written when the run completes;
 * ``replay.html`` -- the standalone meshcat replay (`sydebo.viz.write_replay_html`), written when the
   run completes if the scene is known;
-* ``tracking.parquet``/``tracking.csv`` -- added by `write_tracking` (``python -m sydebo track``).
+* ``tracking.parquet``/``tracking.csv`` and ``tracking.json`` -- added by `write_tracking`
+  (``python -m sydebo track``).
 
-Message times: trajectory channels (``/plan/...``) use the plan time of the knot as log time; solver
+The ``/tf`` channel is Foxglove's own ``foxglove.FrameTransforms`` (JSON schema with its fields): the
+world pose of every robot link and box at the replay's frame rate, the frames `sydebo.viz` animates
+(boxes carried, thrown, on the belt), written when the run completes and its scene is known.
+
+Message times: trajectory channels (``/plan/...``, ``/tf``) use the plan time as log time; solver
 and search channels (``/solver/...``, ``/search/...``, ``/timings``) the wall time since the run
 started. Floats are written with Python's shortest round-trip repr, so reading back is exact; NaN is
 written as ``null``.
 
 `load_run(dir)` returns a `RunRecord`: a dict of pandas DataFrames (``actions``, ``joints``,
 ``gripper``, ``object_poses``, ``contact_forces``, ``residuals``, ``search_events``, ``timings``,
-``summary`` and, when present, ``tracking``) with ``.metadata``, ``.complete`` and ``.problems``.
+``summary`` and, when present, ``tracking`` and ``tracking_summary``) with ``.metadata``,
+``.complete`` and ``.problems``.
 `load_rundata(dir)` rebuilds the `sydebo.trajectory.RunData`.
 """
 
@@ -55,6 +61,7 @@ SUMMARY_CSV = "summary.csv"
 REPLAY_FILE = "replay.html"
 TRACKING_FILE = "tracking.parquet"
 TRACKING_CSV = "tracking.csv"
+TRACKING_JSON = "tracking.json"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 REQUIRED_FILES = (MCAP_FILE, SUMMARY_FILE, REPLAY_FILE)
 PACKAGES = ("numpy", "torch", "scipy", "pyperplan", "mcap", "pandas", "pyarrow", "meshcat", "mujoco", "sydebo")
@@ -122,7 +129,18 @@ TOPICS: dict[str, tuple[str, dict]] = {
         "wall_time": {"type": "number"}, "kind": {"type": "string"}, "data": {"type": "object"}})),
     "/timings": ("sydebo.Timing", _object("sydebo.Timing", {
         "phase": {"type": "string"}, "seconds": {"type": "number"}, "wall_time": {"type": "number"}})),
+    # Foxglove's own message type (its JSON schema's fields), so Foxglove's 3-D panel shows the frames
+    "/tf": ("foxglove.FrameTransforms", _object("foxglove.FrameTransforms", {
+        "transforms": {"type": "array", "items": _object("foxglove.FrameTransform", {
+            "timestamp": _object("time", {"sec": {"type": "integer", "minimum": 0},
+                                          "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}),
+            "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
+            "translation": _object("foxglove.Vector3", {"x": {"type": "number"}, "y": {"type": "number"},
+                                                        "z": {"type": "number"}}),
+            "rotation": _object("foxglove.Quaternion", {"x": {"type": "number"}, "y": {"type": "number"},
+                                                        "z": {"type": "number"}, "w": {"type": "number"}})})}})),
 }
+WORLD_FRAME = "world"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -229,7 +247,7 @@ class RunWriter:
         if self.directory.exists() and any(self.directory.iterdir()) and not overwrite:
             raise RunRecordError(f"run folder {self.directory} is not empty (pass overwrite=True to replace it)")
         self.directory.mkdir(parents=True, exist_ok=True)
-        for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV):
+        for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV, TRACKING_JSON):
             (self.directory / name).unlink(missing_ok=True)
         compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if record_config.compression not in compression:
@@ -343,6 +361,23 @@ class RunWriter:
         self._add("/search/events", {"wall_time": wall, "kind": str(kind), "data": data}, wall)
         self._maybe_flush()
 
+    def add_frame_transforms(self, t: float, poses: dict[str, np.ndarray]) -> None:
+        """One ``/tf`` message (`foxglove.FrameTransforms`) at plan time ``t``: every frame's world pose
+        (4x4) as a child of ``world``."""
+        from scipy.spatial.transform import Rotation
+
+        ns = _ns(t)
+        stamp = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+        transforms = []
+        for name, pose in poses.items():
+            x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat().tolist()
+            p = pose[:3, 3].tolist()
+            transforms.append({"timestamp": stamp, "parent_frame_id": WORLD_FRAME, "child_frame_id": name,
+                               "translation": {"x": p[0], "y": p[1], "z": p[2]},
+                               "rotation": {"x": x, "y": y, "z": z, "w": w}})
+        self._add("/tf", {"transforms": transforms}, t)
+        self._maybe_flush()
+
     def add_timing(self, phase: str, seconds: float) -> None:
         wall = self._wall()
         self._add("/timings", {"phase": str(phase), "seconds": float(seconds), "wall_time": wall}, wall)
@@ -350,30 +385,36 @@ class RunWriter:
 
     # -- closing --------------------------------------------------------------------------
     def finish(self, replay_html: bool | None = None) -> Path:
-        """Mark the run complete, close the MCAP file and write the summary tables (and the replay
-        page when the scene is known). Returns the run folder."""
+        """Write the ``/tf`` frames when the scene is known, mark the run complete, close the MCAP file
+        and write the summary tables (and the replay page). Returns the run folder."""
         if self._closed:
             raise RunRecordError("RunWriter already closed")
+        scene = self._scene_object()
+        run = RunData(segments=self.segments, scene=self.scene, config=self.config, metadata=self.metadata,
+                      scene_data=self.scene_data, seed=self.seed)
+        if scene is not None:
+            from . import viz  # local import: the viewer is optional for writing MCAP alone
+
+            if self.segments:
+                times, links, boxes = viz.replay_frames(run, scene)
+                for f, t in enumerate(times.tolist()):
+                    self.add_frame_transforms(t, {name: poses[f] for name, poses in (*links.items(), *boxes.items())})
         self._close(complete=True)
         summary = summary_table(self.segments)
         _write_table(summary, self.directory / SUMMARY_FILE, self.directory / SUMMARY_CSV)
         if replay_html if replay_html is not None else self.record_config.replay_html:
-            from . import viz  # local import: the viewer is optional for writing MCAP alone
-
-            scene = self._scene_object()
-            run = RunData(segments=self.segments, scene=self.scene, config=self.config, metadata=self.metadata,
-                          scene_data=self.scene_data, seed=self.seed)
+            if scene is None:
+                raise RunRecordError("cannot write replay.html: the run names no scene (pass scene= or scene_data=)")
             viz.write_replay_html(run, scene, self.directory / REPLAY_FILE)
         return self.directory
 
     def _scene_object(self):
+        """The run's `Scene` (from its data, else its name), or None when it names none."""
         from .scenes import load_scene, scene_from_dict
 
         if self.scene_data is not None:
             return scene_from_dict(self.scene_data)
-        if not self.scene:
-            raise RunRecordError("cannot write replay.html: the run names no scene (pass scene= or scene_data=)")
-        return load_scene(self.scene)
+        return load_scene(self.scene) if self.scene else None
 
     def _close(self, complete: bool, error: str = "") -> None:
         self._closed = True
@@ -435,25 +476,29 @@ def _write_table(frame: pd.DataFrame, parquet: Path, csv: Path) -> None:
     frame.to_csv(csv, index=False, float_format="%.17g")
 
 
-def write_tracking(directory: str | Path, report: Any) -> Path:
-    """Add a tracking report (`sydebo.sim.TrackingReport`) to an existing run folder as
-    ``tracking.parquet``/``tracking.csv``: its per-segment table with the run-level errors."""
+def write_tracking(directory: str | Path, reports: Iterable[Any]) -> Path:
+    """Write tracking reports (`sydebo.sim.TrackingReport`, e.g. with and without feed-forward) into
+    a run folder, replacing earlier ones: ``tracking.parquet``/``tracking.csv`` (the per-segment
+    tables, a ``feedforward`` column telling them apart) and ``tracking.json`` (per report its
+    run-level errors, its segments not followed with the reasons, and the simulator config)."""
     directory = Path(directory)
     if not (directory / MCAP_FILE).is_file():
         raise RunRecordError(f"{directory} is not a run folder (no {MCAP_FILE})")
-    table = report.segments.copy()
-    table["fingertip_error_mean_run"] = report.fingertip_error_mean
-    table["fingertip_error_max_run"] = report.fingertip_error_max
-    table["feedforward"] = report.feedforward
-    path = directory / TRACKING_FILE
-    existing = None
-    if path.is_file():
-        existing = pd.read_parquet(path)
-        existing = existing[existing["feedforward"] != report.feedforward]
-    if existing is not None and len(existing):
-        table = pd.concat([existing, table], ignore_index=True)
-    _write_table(table, path, directory / TRACKING_CSV)
-    return path
+    reports = list(reports)
+    if not reports:
+        raise ValueError("write_tracking needs at least one tracking report")
+    tables, entries = [], []
+    for report in reports:
+        table = report.segments.copy()
+        table.insert(0, "feedforward", report.feedforward)
+        tables.append(table)
+        failed = report.segments[~report.segments["followed"]]
+        entries.append({**report.summary(), "config": dataclasses.asdict(report.config),
+                        "not_followed": failed[["segment", "action", "reason"]].to_dict("records")})
+    _write_table(pd.concat(tables, ignore_index=True), directory / TRACKING_FILE, directory / TRACKING_CSV)
+    document = {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION, "reports": entries}
+    (directory / TRACKING_JSON).write_text(json.dumps(_jsonable(document), indent=2) + "\n")
+    return directory / TRACKING_FILE
 
 
 # ------------------------------------------------------------------------------------------------
@@ -578,20 +623,43 @@ def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
             raise RunRecordError(f"run folder {directory} is missing {', '.join(missing)} "
                                  "(load_run(..., strict=False) reads the MCAP alone)")
     if summary_path.is_file():
-        summary = pd.read_parquet(summary_path)
-        version = summary.attrs.get("schema_version")
-        if version is not None and int(version) != SCHEMA_VERSION:
-            raise RunRecordError(f"{summary_path} has run-record schema version {version}; this sydebo reads "
-                                 f"version {SCHEMA_VERSION}")
-        record["summary"] = summary
+        record["summary"] = _read_table(summary_path)
     else:
         record["summary"] = summary_table(_segments(record))
-    tracking_path = directory / TRACKING_FILE
-    if tracking_path.is_file():
-        record["tracking"] = pd.read_parquet(tracking_path)
+    if (directory / TRACKING_FILE).is_file():
+        record["tracking"] = _read_table(directory / TRACKING_FILE)
+        record["tracking_summary"] = _read_tracking_summary(directory / TRACKING_JSON)
     if not complete:
         warnings.warn(f"run {directory} is incomplete: {'; '.join(problems)}", IncompleteRunWarning, stacklevel=2)
     return record
+
+
+def _read_table(path: Path) -> pd.DataFrame:
+    table = pd.read_parquet(path)
+    version = table.attrs.get("schema_version")
+    if version is not None and int(version) != SCHEMA_VERSION:
+        raise RunRecordError(f"{path} has run-record schema version {version}; this sydebo reads version {SCHEMA_VERSION}")
+    return table
+
+
+def _read_tracking_summary(path: Path) -> pd.DataFrame:
+    """``tracking.json`` as one row per report: ``feedforward``, the run-level errors, the number of
+    segments not followed, and the simulator config (``config.<field>`` columns)."""
+    if not path.is_file():
+        raise RunRecordError(f"run folder {path.parent} has {TRACKING_FILE} but not {path.name} (re-run the tracking)")
+    try:
+        document = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise RunRecordError(f"{path} is not JSON: {error}") from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT_NAME:
+        raise RunRecordError(f"{path} is not a sydebo tracking summary")
+    if document.get("schema_version") != SCHEMA_VERSION:
+        raise RunRecordError(f"{path} has run-record schema version {document.get('schema_version')}; this sydebo "
+                             f"reads version {SCHEMA_VERSION}")
+    rows = [{k: v for k, v in entry.items() if k not in ("config", "not_followed")} for entry in document["reports"]]
+    for row, entry in zip(rows, document["reports"]):
+        row.update({f"config.{k}": v for k, v in entry["config"].items()})
+    return pd.DataFrame(rows)
 
 
 def _frames(messages: list[tuple[str, dict]]) -> dict[str, pd.DataFrame]:
@@ -673,12 +741,15 @@ def _segments(record: dict[str, pd.DataFrame]) -> list[Segment]:
     return segments
 
 
-def load_rundata(directory: str | Path, strict: bool = True) -> RunData:
+def load_rundata(directory: str | Path, strict: bool = True, require_complete: bool = False) -> RunData:
     """Rebuild the `RunData` of a run folder (for replay and tracking); incomplete runs give the
-    segments they hold completely."""
+    segments they hold completely, or, with ``require_complete``, a `RunRecordError` saying why."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IncompleteRunWarning)
         record = load_run(directory, strict=strict)
+    if require_complete and not record.complete:
+        raise RunRecordError(f"run {directory} is incomplete ({'; '.join(record.problems)}): it holds "
+                             f"{len(record['actions'])} segment(s) of a run that did not finish")
     events = [{"kind": row.pop("kind"), **{k: v for k, v in row.items() if not _is_nan(v)}}
               for row in record["search_events"].drop(columns=["wall_time"]).to_dict("records")]
     run = record.metadata.get("sydebo.run", {})

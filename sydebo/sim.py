@@ -5,28 +5,39 @@ WSG-50 gripper, whose fingers are rigid links at their URDF pose, a payload as i
 `mujoco.MjSpec`, placed at the scene's robot base pose, plus the scene: tables, bins and the belt as
 static geometry (the belt as a very heavy body on a slide joint moving at the belt velocity, as in the
 authors' Drake station), and every box as a free body. A held box is welded to the last link for the
-segments whose ``held_object`` names it (the weld is switched on at the pose the box has when the
-segment starts and off when it ends, so a thrown box flies off with the hand's velocity) and does not
-collide with the robot meanwhile. Contacts of the robot with itself are off (the planner's collision
-spheres overlap at the joints); robot-scene, box-scene and box-box contacts are on.
+segments whose ``held_object`` names it (and through a wait between two segments that both hold it):
+the weld is switched on at the pose the box has when the hold starts -- only if the gripper's centre
+(``wsg_tcp``) is then inside the box, within ``grasp_tolerance``; otherwise the segment is reported as
+not grasped and nothing is welded -- and off when it ends, so a thrown box flies off with the hand's
+velocity. A held box does not collide with the robot. Contacts of the robot with itself are off (the
+planner's collision spheres overlap at the joints); robot-scene, box-scene and box-box contacts are on.
+Each 1 ms step is one `mujoco.mj_step` with the controller's torque held over it (so ``"rk4"`` is
+really RK4).
 
 **Controller** (the paper's, notes §7.4): joint-level PD in inverse-dynamics form at every 1 ms step,
 ``tau = M(q) (qdd_ref + kp (q_ref - q) + kd (qd_ref - qd)) + b(q, qd)`` with kp = 100, kd = 20, where
-M and b come from the simulated plant (MuJoCo's mass matrix and bias forces, as Drake's
-`InverseDynamicsController` uses its plant). The reference q_ref, qd_ref is the cubic Hermite
-interpolant of the plan's knots. ``feedforward=True`` takes qdd_ref from the plan's torques: the
-acceleration the planning model (`sydebo.dynamics.forward_dynamics`) gives them at the reference
-state (``SimConfig.reference_acceleration = "spline"`` takes the interpolant's second derivative
-instead); ``feedforward=False`` is PD only (qdd_ref = 0, gravity and Coriolis still compensated).
-Torques are clipped at the URDF effort limits; a segment that needs more is reported (per segment:
-``saturated_fraction``, ``max_torque_ratio``, ``followed``).
+M and b come from the controller's own MuJoCo model (`ControllerModel`: the same URDF without the
+scene) **plus the held box**: while a box is welded, the controller's model carries a payload body
+with the box's mass, inertia and pose in the hand (``SimConfig.payload_model``; False leaves it out,
+so the box's weight is a disturbance the PD rejects only in part). The plan's torques do not include
+the box (the planner optimises hold segments as free arm motion), so the feed-forward enters as an
+acceleration: ``feedforward=True`` takes qdd_ref from the plan's torques, the acceleration the
+planning model (`sydebo.dynamics.forward_dynamics`) gives them at the reference state
+(``SimConfig.reference_acceleration = "spline"`` takes the interpolant's second derivative instead);
+``feedforward=False`` is PD only (qdd_ref = 0, gravity, Coriolis and the payload still compensated).
+The reference q_ref, qd_ref is the cubic Hermite interpolant of the plan's knots. Torques are clipped
+at the URDF effort limits; a segment that needs more is reported (per segment: ``saturated_fraction``,
+``max_torque_ratio``, ``followed``, ``reason``).
 
 **Joint damping.** The URDF gives every joint viscous damping 0.5 N m s/rad, which MuJoCo applies and
 the planning model (`sydebo.dynamics`) does not. By default (``joint_damping="zero"``) the plant's
 damping is set to zero, so MuJoCo's free dynamics are the planning model's (tested: relative
 difference of the accelerations ~1e-14 at random states). ``joint_damping="urdf"`` keeps the URDF
-damping in the plant and the controller compensates it (adds ``d * qd``), for a plant that is less
-like the planner's.
+damping in the plant and in the controller's model, which compensates it (adds ``d * qd``), for a
+plant that is less like the planner's. MuJoCo's Euler and implicitfast integrate that damping
+implicitly (as if the joints had an extra inertia ``timestep * d``), so for them the controller's
+model inverts the discrete step (MuJoCo's ``mjENBL_INVDISCRETE``): the damped plant then moves as the
+undamped one (tested to 1e-9 rad).
 
 Errors are commanded minus simulated: joint errors, and fingertip (Cartesian) errors, the distance
 between commanded and simulated position of each WSG fingertip frame (``wsg_fingertip_left/right``),
@@ -47,8 +58,10 @@ from .robot import RobotModel, load_robot
 from .trajectory import RunData, as_rundata
 
 FINGERTIPS = ("wsg_fingertip_left", "wsg_fingertip_right")
+TCP = "wsg_tcp"  # between the fingertips: a hold grasps its box when this point lies inside it
 ROBOT_BIT, STATIC_BIT, BOX_BIT = 1, 2, 4
 BELT_MASS = 5.35e10  # kg, the authors' station (notes §4.6)
+HAND = "iiwa_link_7"  # the last link; the gripper is fused into it, held boxes are welded to it
 
 
 class SimError(ValueError):
@@ -70,6 +83,8 @@ class SimConfig:
     joint_tolerance: float = 0.05  # rad: a segment is followed when its joint error stays below ...
     fingertip_tolerance: float = 0.01  # m: ... and its fingertip error below this, without saturation
     box_density_fallback: float = 500.0  # kg/m^3 for boxes whose size matches none of the notes' boxes
+    payload_model: bool = True  # the controller's model carries the held box (False: its weight is a disturbance)
+    grasp_tolerance: float = 0.01  # m: a hold welds its box only if the gripper's centre is this close to inside it
 
     def __post_init__(self):
         if self.joint_damping not in ("zero", "urdf"):
@@ -113,22 +128,20 @@ class SimModel:
     base_position: np.ndarray
     base_yaw: float
     fingertip_sites: tuple[int, ...]
+    tcp_site: int
     torque_limits: np.ndarray
 
 
-def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel | None = None) -> SimModel:
-    """The MuJoCo plant for ``scene`` (a `sydebo.scenes.Scene`, or None for the robot alone)."""
+def _robot_spec(robot: RobotModel, config: SimConfig):
+    """The robot's `mujoco.MjSpec` from its URDF with the config's options (shared by plant and controller)."""
     import mujoco
 
-    robot = robot or load_robot("iiwa7")
     spec = mujoco.MjSpec.from_file(robot.urdf_path)
     spec.option.timestep = config.timestep
     spec.option.integrator = {"euler": mujoco.mjtIntegrator.mjINT_EULER,
                               "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
                               "rk4": mujoco.mjtIntegrator.mjINT_RK4}[config.integrator]
     spec.option.gravity = robot.gravity.tolist()
-    if not config.contacts:
-        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     for joint in spec.joints:
         if config.joint_damping == "zero":
             joint.damping = [0.0, 0.0, 0.0]
@@ -136,12 +149,33 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
         joint.frictionloss = 0.0
     for geom in spec.geoms:
         geom.contype, geom.conaffinity = ROBOT_BIT, 0
+    return spec
+
+
+def _arm_indices(model, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    """qpos and dof addresses of the arm joints in a compiled model."""
+    import mujoco
+
+    arm = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in robot.joint_names]
+    if min(arm) < 0:
+        raise SimError(f"MuJoCo model lacks an arm joint of {robot.joint_names}")
+    return model.jnt_qposadr[arm].astype(int), model.jnt_dofadr[arm].astype(int)
+
+
+def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel | None = None) -> SimModel:
+    """The MuJoCo plant for ``scene`` (a `sydebo.scenes.Scene`, or None for the robot alone)."""
+    import mujoco
+
+    robot = robot or load_robot("iiwa7")
+    spec = _robot_spec(robot, config)
+    if not config.contacts:
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     base = spec.body("iiwa_link_0")
     base_position = np.zeros(3) if scene is None else np.array(scene.robot.position, dtype=float)
     base_yaw = 0.0 if scene is None else float(scene.robot.yaw)
     base.pos = base_position.tolist()
     base.quat = _yaw_quat(base_yaw)
-    for name in FINGERTIPS:
+    for name in (*FINGERTIPS, TCP):
         spec.body(name).add_site(name=name, pos=[0, 0, 0])
 
     boxes: dict[str, dict[str, int]] = {}
@@ -190,7 +224,7 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
                           rgba=[0.8, 0.1, 0.1, 1] if box.colour == "red" else [0.1, 0.1, 0.1, 1],
                           contype=BOX_BIT, conaffinity=ROBOT_BIT | STATIC_BIT | BOX_BIT, friction=[1.0, 0.005, 0.0001])
             eq = spec.add_equality(name=f"hold_{box.name}", type=mujoco.mjtEq.mjEQ_WELD,
-                                   objtype=mujoco.mjtObj.mjOBJ_BODY, name1=box.name, name2="iiwa_link_7")
+                                   objtype=mujoco.mjtObj.mjOBJ_BODY, name1=box.name, name2=HAND)
             eq.active = False
             eq.solref = [2 * config.timestep, 1.0]  # as stiff as the step allows: a firm grasp
             eq.solimp = [0.99, 0.999, 0.001, 0.5, 2.0]
@@ -199,9 +233,7 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
     def jid(name):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
 
-    arm = [jid(name) for name in robot.joint_names]
-    if min(arm) < 0:
-        raise SimError(f"MuJoCo model lacks an arm joint of {robot.joint_names}")
+    qpos, dofs = _arm_indices(model, robot)
     for name, _ in [(b.name, b) for b in (scene.boxes if scene is not None else ())]:
         j = jid(f"{name}_free")
         boxes[name] = {"body": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name),
@@ -213,12 +245,59 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
     if limits.shape != (robot.nq,) or np.any(limits <= 0):
         raise SimError(f"torque_limits must be {robot.nq} positive values, got {limits}")
     return SimModel(
-        model=model, robot=robot, qpos=model.jnt_qposadr[arm].astype(int), dofs=model.jnt_dofadr[arm].astype(int),
-        hand_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "iiwa_link_7"), boxes=boxes,
+        model=model, robot=robot, qpos=qpos, dofs=dofs,
+        hand_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, HAND), boxes=boxes,
         belt_qvel=int(model.jnt_dofadr[belt_joint]) if belt_joint >= 0 else None, belt_speed=belt_speed,
         base_position=base_position, base_yaw=base_yaw,
         fingertip_sites=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in FINGERTIPS),
+        tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TCP),
         torque_limits=limits)
+
+
+class ControllerModel:
+    """The controller's model for inverse dynamics: the arm and gripper from the same URDF (no scene,
+    no contacts, the plant's joint damping) plus a payload body fixed to the last link. `hold` gives
+    the payload a held box's mass, inertia and pose in the hand, `release` sets its mass to zero, so
+    ``inverse_dynamics`` is M(q) qdd + b(q, qd) of the arm with whatever it carries."""
+
+    def __init__(self, config: SimConfig = SimConfig(), robot: RobotModel | None = None):
+        import mujoco
+
+        robot = robot or load_robot("iiwa7")
+        spec = _robot_spec(robot, config)
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        spec.compiler.fusestatic = False  # keep the payload a body of its own
+        if config.integrator != "rk4":  # invert the plant's step, whose joint damping is implicit
+            spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_INVDISCRETE
+        # compiled with placeholder inertial values (a massless moving body is refused), emptied below;
+        # an inertial frame off the body frame, or MuJoCo marks it "sameframe" and ignores later ipos/iquat
+        spec.body(HAND).add_body(name="payload", mass=1.0, inertia=[1.0, 1.0, 1.0], ipos=[0.1, 0.0, 0.0],
+                                 iquat=[0.5, 0.5, 0.5, 0.5], explicitinertial=True)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.qpos, self.dofs = _arm_indices(self.model, robot)
+        self.payload = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "payload")
+        self.release()
+
+    def hold(self, mass: float, inertia, ipos, iquat, pos, quat) -> None:
+        """Carry a body of ``mass`` (kg) and principal ``inertia`` (kg m^2) whose inertial frame is at
+        ``ipos, iquat`` in its own frame, itself at ``pos, quat`` (w, x, y, z) in the last link's frame."""
+        m, b = self.model, self.payload
+        m.body_mass[b], m.body_inertia[b] = mass, inertia
+        m.body_ipos[b], m.body_iquat[b], m.body_pos[b], m.body_quat[b] = ipos, iquat, pos, quat
+
+    def release(self) -> None:
+        self.hold(0.0, np.zeros(3), np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3), [1.0, 0.0, 0.0, 0.0])
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Joint torques for accelerations ``qdd`` at ``(q, qd)``, compensating the joint damping if the
+        model has it (MuJoCo's ``qfrc_inverse``)."""
+        import mujoco
+
+        d = self.data
+        d.qpos[self.qpos], d.qvel[self.dofs], d.qacc[self.dofs] = q, qd, qdd
+        mujoco.mj_inverse(self.model, d)
+        return d.qfrc_inverse[self.dofs].copy()
 
 
 # ------------------------------------------------------------------------------------------------
@@ -365,44 +444,51 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
     box_log = {name: np.empty((count, 3)) for name in sim.boxes}
     raw_ratio = np.empty(count)
     saturated = np.zeros(count, dtype=bool)
-    held_now: str | None = None
-    nv = model.nv
-    acc = np.zeros(nv)
-    force = np.zeros(nv)
+    controller = ControllerModel(config, robot)
     limits = sim.torque_limits
-    segment_held = [s.held_object for s in run.segments]
+    held_at = _held_objects(run, ref) if sim.boxes else [None] * count
+    held_now: str | None = None  # the box the plan holds now ...
+    welded: str | None = None  # ... and the box the gripper really holds (None when the grasp missed it)
+    missed: dict[int, str] = {}  # segment -> why its box was not grasped
     for i in range(count):
-        held = None if ref.waiting[i] else segment_held[ref.segment[i]]
-        if held != held_now and sim.boxes:
-            if held_now is not None:
-                box = sim.boxes[held_now]
+        mujoco.mj_kinematics(model, data)  # poses at the current state (mj_step leaves the previous ones)
+        held = held_at[i]
+        if held != held_now:
+            if welded is not None:
+                box = sim.boxes[welded]
                 data.eq_active[box["eq"]] = 0
                 model.geom_conaffinity[box["geom"]] = ROBOT_BIT | STATIC_BIT | BOX_BIT
+                controller.release()
+                welded = None
             if held is not None:
                 box = sim.boxes[held]
-                _weld_here(model, data, box["eq"], box["body"], sim.hand_body)
-                data.eq_active[box["eq"]] = 1
-                model.geom_conaffinity[box["geom"]] = STATIC_BIT | BOX_BIT
+                outside = _outside_box(model, data, box, sim.tcp_site)
+                if outside > config.grasp_tolerance:
+                    missed.setdefault(int(ref.segment[i]), f"{held} not grasped: the gripper's centre is {outside:.3g} m "
+                                                          f"outside it when the hold starts")
+                else:
+                    _weld_here(model, data, box["eq"], box["body"], sim.hand_body)
+                    data.eq_active[box["eq"]] = 1
+                    model.geom_conaffinity[box["geom"]] = STATIC_BIT | BOX_BIT
+                    if config.payload_model:
+                        b = box["body"]
+                        controller.hold(model.body_mass[b], model.body_inertia[b], model.body_ipos[b],
+                                        model.body_iquat[b], *_relative_pose(data, b, sim.hand_body))
+                    welded = held
             held_now = held
-        mujoco.mj_step1(model, data)
         q, qd = data.qpos[sim.qpos], data.qvel[sim.dofs]
         q_log[i] = q
         tips[i] = data.site_xpos[list(sim.fingertip_sites)]
         for name, box in sim.boxes.items():
             box_log[name][i] = data.qpos[box["qpos"]: box["qpos"] + 3]
-        acc[:] = 0.0
-        acc[sim.dofs] = qdd_ff[i] + config.kp * (ref.q[i] - q) + config.kd * (ref.qd[i] - qd)
-        mujoco.mj_mulM(model, data, force, acc)
-        tau = force[sim.dofs] + data.qfrc_bias[sim.dofs]
-        if config.joint_damping == "urdf":
-            tau = tau - data.qfrc_passive[sim.dofs]
+        tau = controller.inverse_dynamics(q, qd, qdd_ff[i] + config.kp * (ref.q[i] - q) + config.kd * (ref.qd[i] - qd))
         raw_ratio[i] = float(np.max(np.abs(tau) / limits))
         clipped = np.clip(tau, -limits, limits)
         saturated[i] = raw_ratio[i] > 1.0
         tau_log[i] = clipped
         data.qfrc_applied[:] = 0.0
         data.qfrc_applied[sim.dofs] = clipped
-        mujoco.mj_step2(model, data)
+        mujoco.mj_step(model, data)  # the whole step (mj_step1/mj_step2 would fall back to Euler for RK4)
 
     with torch.no_grad():
         q_ref_t = torch.from_numpy(ref.q)
@@ -418,7 +504,7 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
             continue
         je, te = joint_error[mask], tip_error[mask]
         sat = float(saturated[mask].mean())
-        reasons = []
+        reasons = [missed[index]] if index in missed else []
         if sat > 0:
             reasons.append(f"torque over the limit on {sat:.0%} of steps (peak {raw_ratio[mask].max():.2f}x)")
         if je.max() > config.joint_tolerance:
@@ -437,24 +523,45 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
         fingertip=tips, box_positions=box_log, config=config)
 
 
+def _held_objects(run: RunData, ref: Reference) -> list[str | None]:
+    """The box the plan holds at each step: its segment's ``held_object``; in a wait between two
+    segments, the box both of them hold (None otherwise)."""
+    held = [s.held_object for s in run.segments]
+    out = []
+    for segment, waiting in zip(ref.segment.tolist(), ref.waiting.tolist()):
+        box = held[segment]
+        if waiting and (segment + 1 >= len(held) or held[segment + 1] != box):
+            box = None
+        out.append(box)
+    return out
+
+
+def _outside_box(model, data, box: dict[str, int], site: int) -> float:
+    """How far (m) the site lies outside the box's geometry (0 inside)."""
+    geom = box["geom"]
+    local = data.geom_xmat[geom].reshape(3, 3).T @ (data.site_xpos[site] - data.geom_xpos[geom])
+    return float(np.linalg.norm(np.maximum(np.abs(local) - model.geom_size[geom], 0.0)))
+
+
+def _relative_pose(data, body: int, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """Position and quaternion (w, x, y, z) of ``body`` in ``frame``'s (another body's) frame, now."""
+    import mujoco
+
+    frame_inv = np.empty(4)
+    mujoco.mju_negQuat(frame_inv, data.xquat[frame])
+    position, quat = np.empty(3), np.empty(4)
+    mujoco.mju_rotVecQuat(position, data.xpos[body] - data.xpos[frame], frame_inv)
+    mujoco.mju_mulQuat(quat, frame_inv, data.xquat[body])
+    return position, quat
+
+
 def _weld_here(model, data, eq: int, body1: int, body2: int) -> None:
     """Set a weld's relative pose to the bodies' current one, so switching it on moves nothing.
 
     MuJoCo's weld ``eq_data`` = anchor (3, in body2's frame), relpose position (3) and quaternion (4)
     of body2 in body1's frame, torquescale (1)."""
-    import mujoco
-
-    p1, p2 = data.xpos[body1], data.xpos[body2]
-    q1, q2 = data.xquat[body1], data.xquat[body2]
-    q1_inv = np.empty(4)
-    mujoco.mju_negQuat(q1_inv, q1)
-    rel_pos = np.empty(3)
-    mujoco.mju_rotVecQuat(rel_pos, p2 - p1, q1_inv)
-    rel_quat = np.empty(4)
-    mujoco.mju_mulQuat(rel_quat, q1_inv, q2)
     model.eq_data[eq, 0:3] = 0.0
-    model.eq_data[eq, 3:6] = rel_pos
-    model.eq_data[eq, 6:10] = rel_quat
+    model.eq_data[eq, 3:6], model.eq_data[eq, 6:10] = _relative_pose(data, body2, body1)
     model.eq_data[eq, 10] = 1.0
 
 
@@ -476,15 +583,21 @@ def free_acceleration(sim: SimModel, q, qd, tau) -> np.ndarray:
     return out
 
 
-def track_run(directory, config: SimConfig = SimConfig(), scene=None) -> dict[bool, TrackingReport]:
-    """Track a recorded run with and without feed-forward and add both to its folder
-    (``tracking.parquet``/``.csv``, via `sydebo.records.write_tracking`). Returns the reports by
-    ``feedforward``."""
+def track_run(directory, config: SimConfig = SimConfig(), scene=None, feedforward: Sequence[bool] = (True, False),
+              strict: bool = True) -> dict[bool, TrackingReport]:
+    """Track a recorded run (a folder `sydebo.records.write_run` or ``Plan.save`` wrote) once per
+    ``feedforward`` setting and write the reports into its folder (``tracking.parquet``/``.csv`` and
+    ``tracking.json``, via `sydebo.records.write_tracking`). Returns the reports by ``feedforward``.
+
+    A folder that is missing, not a run, of another record version, incomplete (a crashed run) or --
+    with ``strict`` -- without its summary table and replay page raises `sydebo.records.RunRecordError`.
+    """
     from .records import load_rundata, write_tracking
 
-    run = load_rundata(directory, strict=False)
-    reports = {}
-    for feedforward in (True, False):
-        reports[feedforward] = track(run, feedforward=feedforward, scene=scene, config=config)
-        write_tracking(directory, reports[feedforward])
+    settings = list(dict.fromkeys(bool(f) for f in feedforward))
+    if not settings:
+        raise SimError("track_run needs at least one feedforward setting")
+    run = load_rundata(directory, strict=strict, require_complete=True)
+    reports = {f: track(run, feedforward=f, scene=scene, config=config) for f in settings}
+    write_tracking(directory, reports.values())
     return reports

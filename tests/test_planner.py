@@ -13,7 +13,7 @@ import torch
 
 from sydebo.dynamics import rk4_step
 from sydebo.planner import Plan, PlannerConfig, PlannerConfigError, plan, resolve_to_modes
-from sydebo.scenes import generate_clutter_scene, load_scene
+from sydebo.scenes import generate_clutter_scene, generate_conveyor_scene, load_scene
 from sydebo.search import SearchConfig
 from sydebo.symbolic import problem_from_scene
 from sydebo.to import DDPOptions
@@ -279,9 +279,6 @@ def test_real_conveyor_refined(robot, pin_model, pin_data):
     """The paper's conveyor scene with stage 2 (planner_quick.yaml, 2-4 min on 2 cores): all 9 boxes to their
     bins (box_0 and box_7 thrown, box_4 pushed), each belt box grasped where the belt has carried it by
     then, thrown boxes landing in bin_3 by an independent ballistic integration of the refined release."""
-    from sydebo.kinematics import frame_pose
-    from sydebo.query.geometry import base_pose
-
     torch.set_num_threads(1)
     scene = load_scene("conveyor")
     result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
@@ -301,28 +298,48 @@ def test_real_conveyor_refined(robot, pin_model, pin_data):
             (name,) = s.object_poses
             expected = np.array(boxes[name].position) + velocity * s.t[-1]
             assert np.linalg.norm(s.object_poses[name][-1, :2] - expected[:2]) <= 0.01, (s.action, name)
+    check_throws_land(scene, result, robot)
+
+
+def check_throws_land(scene, result, robot) -> None:
+    """Every thrown box, integrated ballistically (semi-implicit Euler, 0.1 ms) from the refined release
+    state (box velocity from TCP(q ± ε q̇) ∘ grasp, independent of the planner's own flight), comes down
+    to the rim inside its bin, and its recorded final pose lies in the bin."""
+    from sydebo.kinematics import frame_pose
+    from sydebo.query.geometry import base_pose
+
     base = base_pose(scene)
     bins = {b.name: b for b in scene.bins}
-    for s in result.segments:
-        if not s.action.startswith("(throw"):
-            continue
-        name = s.action.split()[2].rstrip(")")
-        swing = [p for p in s.info["pieces"] if p["name"] == "swing"][0]
-        k = [p["name"] for p in s.info["pieces"]].index("swing")
-        k_release = sum(p["N"] for p in s.info["pieces"][: k + 1])  # the swing's last knot in the joined segment
-        assert swing["status"] == "converged"
+    throws = [s for s in result.segments if s.action.startswith("(throw")]
+    assert throws
+    for s in throws:
+        _, _, name, bin_name = s.action.strip("()").split()
+        names = [p["name"] for p in s.info["pieces"]]
+        k_release = sum(p["N"] for p in s.info["pieces"][: names.index("swing") + 1])  # the swing's last knot
         q, qd = torch.from_numpy(s.q[k_release]), torch.from_numpy(s.qd[k_release])
         grasp = np.linalg.inv(base @ frame_pose(robot, q, "wsg_tcp").numpy()) @ pose_matrix(s.object_poses[name][k_release])
         eps = 1e-6
         ends = [(base @ frame_pose(robot, q + sign * eps * qd, "wsg_tcp").numpy() @ grasp)[:3, 3] for sign in (1, -1)]
         position, v = ends[0] / 2 + ends[1] / 2, (ends[0] - ends[1]) / (2 * eps)
-        bin_3 = bins["bin_3"]
-        dt = 1e-4
-        while position[2] > bin_3.rim_z or v[2] > 0:  # semi-implicit Euler until it falls to rim height
+        target, dt = bins[bin_name], 1e-4
+        while position[2] > target.rim_z or v[2] > 0:
             v[2] -= 9.81 * dt
             position = position + v * dt
-        local = np.abs(position[:2] - np.array(bin_3.centre))
-        assert local[0] < bin_3.size[1] / 2 and local[1] < bin_3.size[0] / 2, (s.action, position)
+        for point in (position, s.object_poses[name][-1, :3]):
+            local = np.abs(point[:2] - np.array(target.centre))
+            assert local[0] < target.size[1] / 2 and local[1] < target.size[0] / 2, (s.action, point)
+
+
+def test_small_conveyor_throw_lands_in_the_far_bin(robot):
+    """One red belt box, refined (about 25 s): grasped on the belt, thrown into bin_3."""
+    torch.set_num_threads(1)
+    scene = generate_conveyor_scene(1, seed=0)
+    result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
+    assert result.solved, result.explain()
+    assert result.actions == ["(move-to-object-top iiwa box_0 belt)", "(grasp-top iiwa box_0)", "(throw iiwa box_0 bin_3)"]
+    check_limits(result, robot)
+    assert result.continuity(atol=1e-9) == []
+    check_throws_land(scene, result, robot)
 
 
 def pose_matrix(pose7: np.ndarray) -> np.ndarray:

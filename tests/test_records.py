@@ -141,6 +141,61 @@ def test_mcap_package_reads_with_its_decoders(run_dir, run_data):
     assert metadata["sydebo.run_end"]["complete"] == "true"
 
 
+def test_every_message_matches_its_json_schema(run_dir):
+    """What Foxglove relies on: each message valid under the JSON schema its channel names."""
+    import jsonschema
+    from mcap.reader import make_reader
+
+    with open(run_dir / "run.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        validators = {}
+        counts = Counter()
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.topic not in validators:
+                validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[channel.topic].validate(json.loads(message.data))
+            counts[channel.topic] += 1
+    assert set(counts) == set(records.TOPICS)
+    with pytest.raises(jsonschema.ValidationError):  # the schemas do constrain the messages
+        validators["/tf"].validate({"transforms": [{"parent_frame_id": "world", "child_frame_id": "box_0"}]})
+
+
+def test_foxglove_frame_transforms(run_dir, run_data):
+    """``/tf`` is Foxglove's ``foxglove.FrameTransforms`` (its field names) holding the replay's frames."""
+    from mcap.reader import make_reader
+
+    from sydebo import viz
+    from sydebo.scenes import load_scene
+
+    with open(run_dir / "run.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        messages = [(schema, channel, message.log_time, json.loads(message.data))
+                    for schema, channel, message in reader.iter_messages(topics=["/tf"])]
+    schema, channel = messages[0][:2]
+    assert (schema.name, schema.encoding, channel.message_encoding) == ("foxglove.FrameTransforms", "jsonschema", "json")
+    item = json.loads(schema.data)["properties"]["transforms"]["items"]
+    assert set(item["required"]) == {"timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"}
+    times, links, boxes = viz.replay_frames(run_data, load_scene("clutter"))
+    frames = {**links, **boxes}
+    assert len(messages) == times.size and "box_0" in frames and "iiwa_link_7" in frames
+    worst = 0.0
+    for f, (_, _, log_time, message) in enumerate(messages):
+        assert len(message["transforms"]) == len(frames)
+        for tf in message["transforms"]:
+            assert tf["parent_frame_id"] == "world"
+            stamp = tf["timestamp"]
+            assert stamp["sec"] * 10**9 + stamp["nsec"] == log_time == round(times[f] * 1e9)
+            pose = frames[tf["child_frame_id"]][f]
+            p, r = tf["translation"], tf["rotation"]
+            worst = max(worst, np.abs(np.array([p["x"], p["y"], p["z"]]) - pose[:3, 3]).max(),
+                        np.abs(viz._quat_matrix([r["w"], r["x"], r["y"], r["z"]]) - pose[:3, :3]).max())
+    assert worst <= 1e-12
+    # the held box moves with the hand in segment 1, as in the replay
+    box = np.array([[tf["translation"][k] for k in "xyz"] for *_, m in messages for tf in m["transforms"]
+                    if tf["child_frame_id"] == "box_0"])
+    assert np.ptp(box, axis=0).max() > 0.01
+
+
 def test_independent_reader_small_mcap(run_dir, run_data):
     """small-mcap is a separate implementation of the format (it does not use the `mcap` package)."""
     import small_mcap
@@ -153,6 +208,7 @@ def test_independent_reader_small_mcap(run_dir, run_data):
     assert counts["/plan/object_poses"] == run_data.segments[1].t.size
     assert counts["/plan/contact_forces"] == run_data.segments[1].n_intervals
     assert counts["/solver/residuals"] == 30 and counts["/search/events"] == 2 and counts["/timings"] == 2
+    assert counts["/tf"] == int(run_data.duration * 25) + 1  # the replay's 25 frames per second
     taus = np.array([m.decoded_message["tau"] for m in decoded
                      if m.channel.topic == "/plan/joints" and m.decoded_message["tau"] is not None])
     np.testing.assert_array_equal(np.sort(taus.ravel()), np.sort(np.vstack([s.tau for s in run_data.segments]).ravel()))

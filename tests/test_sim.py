@@ -8,7 +8,7 @@ pytest.importorskip("mujoco")
 
 from sydebo import records, sim  # noqa: E402
 from sydebo.dynamics import forward_dynamics, rk4_step, rnea  # noqa: E402
-from sydebo.kinematics import frame_pose  # noqa: E402
+from sydebo.kinematics import frame_jacobian, frame_pose  # noqa: E402
 from sydebo.scenes import load_scene, scene_from_dict  # noqa: E402
 from sydebo.trajectory import RunData, Segment  # noqa: E402
 
@@ -97,11 +97,19 @@ def test_tracking_with_and_without_feedforward(smooth_run):
     assert table.loc[0, "fingertip_error_max"] == pytest.approx(with_ff.fingertip_error_max)
     spline = sim.track(smooth_run, config=sim.SimConfig(reference_acceleration="spline"))
     assert spline.fingertip_error_mean <= 5e-4
+    # the plan was rolled out with RK4 on a model MuJoCo equals: with MuJoCo's RK4 what remains of
+    # Euler's 0.05 mm is ~1e-9 m (so the error above is the integrator's, not the models')
+    rk4 = sim.track(smooth_run, config=sim.SimConfig(integrator="rk4"))
+    assert rk4.fingertip_error_max <= 1e-6 < with_ff.fingertip_error_mean
 
 
 def test_damped_plant_with_compensation_tracks_too(smooth_run):
+    """The controller's model inverts the plant's Euler step, whose joint damping is implicit: the
+    damped plant then moves as the undamped one (without that, the wrist errs 4x more on a plan)."""
     report = sim.track(smooth_run, config=sim.SimConfig(joint_damping="urdf"))
+    undamped = sim.track(smooth_run)
     assert report.fingertip_error_mean <= 2e-4
+    assert np.abs(report.q - undamped.q).max() <= 1e-9
 
 
 def test_over_torque_segment_is_reported(robot, smooth_run):
@@ -143,13 +151,47 @@ def test_held_box_moves_with_the_hand_and_is_released(robot, smooth_run):
     assert np.linalg.norm(box[-1] - box[0]) > 0.3  # the box travelled with the hand
     distance = np.linalg.norm(box - hand, axis=1)
     assert distance[0] <= 1e-6 and distance.max() <= 1e-3  # rigidly attached
+    # the controller's model carries the box (mass, inertia, pose in the hand): no sag
+    assert report.fingertip_error_max <= 5e-4 and bool(report.segments.loc[0, "followed"])
+    # a hold whose box is not in the gripper welds nothing: reported, the box left where it is
+    missed = sim.track(RunData([lift]), scene=small_scene())
+    assert not missed.segments.loc[0, "followed"]
+    assert missed.segments.loc[0, "reason"].startswith("box_0 not grasped: the gripper's centre is 1.1")  # m outside
+    np.testing.assert_allclose(missed.box_positions["box_0"][-1], small_scene().boxes[0].position, atol=2e-3)
+    assert missed.fingertip_error_max <= 5e-4  # and the arm is not dragged towards it
     # without the grasp, the same motion leaves a box out of its way where it was
     free = Segment(lift.action, lift.t, lift.q, lift.qd, lift.tau)
     away = small_scene()
     unloaded = sim.track(RunData([free]), scene=away)
     np.testing.assert_allclose(unloaded.box_positions["box_0"][-1], away.boxes[0].position, atol=2e-3)
-    # the box's weight is in neither the plan's torques nor the controller's model: the hand sags
-    assert unloaded.fingertip_error_max <= 5e-4 < report.fingertip_error_mean <= 0.02
+    assert unloaded.fingertip_error_max <= 5e-4
+    # left out of the controller's model, the box's weight (in neither the plan's torques nor the
+    # controller) is a disturbance the PD only partly rejects: the hand sags by about a centimetre
+    sagging = sim.track(RunData([lift]), scene=scene, config=sim.SimConfig(payload_model=False))
+    assert 20 * report.fingertip_error_mean < sagging.fingertip_error_mean <= 0.02
+    assert sagging.box_positions["box_0"][-1, 2] < box[-1, 2] - 2e-3
+
+
+def test_controller_model_carries_the_payload(robot):
+    """Static check against our own kinematics: a payload of mass m at point c of the last link adds
+    J_c(q)^T m g to the joint torques at rest (J_c: the point's linear Jacobian)."""
+    controller = sim.ControllerModel()
+    rng = np.random.default_rng(5)
+    q, zero = rng.uniform(-1.5, 1.5, 7), np.zeros(7)
+    empty = controller.inverse_dynamics(q, zero, zero)
+    mass, point = 0.7, np.array([0.02, -0.01, 0.15])
+    controller.hold(mass, [1e-3, 2e-3, 3e-3], [0.0, 0.0, 0.03], [1.0, 0.0, 0.0, 0.0], point - [0.0, 0.0, 0.03],
+                    [0.0, 1.0, 0.0, 0.0])  # the inertial frame 3 cm along the body's z, the body flipped
+    loaded = controller.inverse_dynamics(q, zero, zero)
+    qt = torch.from_numpy(q)
+    pose = frame_pose(robot, qt, sim.HAND).numpy()
+    jac = frame_jacobian(robot, qt, sim.HAND).numpy()
+    offset = pose[:3, :3] @ (point - [0.0, 0.0, 0.06])  # the flipped body puts its inertial frame at z - 0.03
+    linear = jac[:3] - np.cross(offset, jac[3:].T).T  # v_c = v + w x r
+    expected = linear.T @ (-mass * robot.gravity.numpy())
+    np.testing.assert_allclose(loaded - empty, expected, atol=1e-10)
+    controller.release()
+    np.testing.assert_allclose(controller.inverse_dynamics(q, zero, zero), empty, atol=1e-12)
 
 
 def test_bad_input(smooth_run):
@@ -168,11 +210,51 @@ def test_bad_input(smooth_run):
 
 
 def test_track_run_adds_results_to_the_folder(tmp_path, smooth_run):
+    import json
+
     directory = tmp_path / "run"
     records.write_run(smooth_run, directory, record_config=records.RecordConfig(replay_html=False))
-    reports = sim.track_run(directory)
+    with pytest.raises(records.RunRecordError, match="missing replay.html"):
+        sim.track_run(directory)  # a complete run folder has its replay page
+    reports = sim.track_run(directory, strict=False)
     assert reports[True].fingertip_error_mean < reports[False].fingertip_error_mean
-    table = records.load_run(directory, strict=False)["tracking"]
+    record = records.load_run(directory, strict=False)
+    table = record["tracking"]
     assert sorted(table["feedforward"].tolist()) == [False, True]
-    assert table.set_index("feedforward").loc[True, "fingertip_error_mean_run"] == pytest.approx(
-        reports[True].fingertip_error_mean)
+    assert table.set_index("feedforward").loc[True, "fingertip_error_max"] == pytest.approx(
+        reports[True].fingertip_error_max)
+    summary = record["tracking_summary"].set_index("feedforward")
+    assert summary.loc[True, "fingertip_error_mean"] == reports[True].fingertip_error_mean  # exact through JSON
+    assert summary.loc[False, "config.kp"] == 100.0 and summary.loc[True, "segments_not_followed"] == 0
+    # tracking again replaces the results (PD only now)
+    sim.track_run(directory, feedforward=[False], strict=False, config=sim.SimConfig(joint_damping="urdf"))
+    record = records.load_run(directory, strict=False)
+    assert record["tracking"]["feedforward"].tolist() == [False]
+    assert record["tracking_summary"]["config.joint_damping"].tolist() == ["urdf"]
+    # tables of another version are refused
+    document = json.loads((directory / "tracking.json").read_text())
+    (directory / "tracking.json").write_text(json.dumps({**document, "schema_version": 2}))
+    with pytest.raises(records.RunRecordError, match="tracking.json has run-record schema version 2"):
+        records.load_run(directory, strict=False)
+    (directory / "tracking.json").unlink()
+    with pytest.raises(records.RunRecordError, match="has tracking.parquet but not tracking.json"):
+        records.load_run(directory, strict=False)
+    with pytest.raises(sim.SimError, match="at least one"):
+        sim.track_run(directory, feedforward=[], strict=False)
+
+
+def test_box_stays_held_through_a_wait_between_two_holds(robot, smooth_run):
+    first = smooth_run.segments[0]
+
+    def later(t0, held):
+        return Segment("(next)", first.t - first.t[0] + t0, first.q[::-1], -first.qd[::-1], first.tau[::-1],
+                       held_object=held)
+
+    a = Segment(first.action, first.t, first.q, first.qd, first.tau, held_object="box_0")
+    run = RunData([a, later(a.t_end + 0.1, "box_0"), later(a.t_end + 2.2, None)])  # 0.1 s waits between
+    ref = sim.reference(run, 1e-3, robot)
+    held = np.array(sim._held_objects(run, ref), dtype=object)
+    assert ref.waiting.sum() == 2 * 100
+    first_wait, second_wait = np.flatnonzero(ref.waiting)[:100], np.flatnonzero(ref.waiting)[100:]
+    assert set(held[first_wait]) == {"box_0"} and set(held[second_wait]) == {None}
+    assert set(held[ref.segment == 0]) == {"box_0"} and set(held[(ref.segment == 2) & ~ref.waiting]) == {None}
