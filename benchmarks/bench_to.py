@@ -14,8 +14,8 @@ sydebo with the paper's (reg0 = 1, ``--reg-init`` to change it).
 (c) scaling: sydebo wall time for N in {100, 200, 400} x B in {1, 8, 64, 256}, up to
     ``--scaling-max-knots`` knots in one batch (B * N), with Crocoddyl's sequential time alongside.
 (d) contact modes (``--contact-batches``, ``--only-contact`` skips a-c): hold, push and throw
-    segments (N = 50, dt = 0.02, stage-1 DDP, perturbed starts), time per segment, iterations and the
-    linearisation's share, for B = 1 and 8.
+    segments (N = 50, dt = 0.02, stage-1 DDP, perturbed starts), time per segment, iterations, the
+    linearisation's share and its time per knot, for B = 1 and 8 (``--contact-batches 1 8``).
 Every ratio is measured in this run: each time is the fastest of repeats that alternate between the
 two solvers (the machine may be shared), Crocoddyl's problems are built outside the timing. Costs
 are compared under the same J (sydebo's knot-sampled one).
@@ -137,17 +137,20 @@ def contact_segments(robot, mode: str, B: int):
 
 def contact_modes(robot, batches, options):
     print("\n## (d) contact modes, N = 50, dt = 0.02, stage-1 DDP")
-    print("| mode | B | total (s) | per segment (s) | iterations (median, max) | linearize share | converged |")
-    print("|---|---|---|---|---|---|---|")
+    print("| mode | B | total (s) | per segment (s) | iterations (median, max) | linearize share | linearize per knot (ms) | converged |")
+    print("|---|---|---|---|---|---|---|---|")
     for mode in ("hold", "push", "throw"):
         for B in batches:
             problem = contact_segments(robot, mode, B)
             start = time.perf_counter()
             result = solve_ddp(problem, options)
             total = time.perf_counter() - start
-            share = result.timings.get("linearize", 0.0) / max(result.wall_time, 1e-12)
+            linearize = result.timings.get("linearize", 0.0)
+            share = linearize / max(result.wall_time, 1e-12)
+            # linearize runs once per iteration on the problems still running: sum_b iterations_b * N knots
+            per_knot = 1e3 * linearize / max(int(result.iterations.sum()) * problem.N, 1)
             print(f"| {mode} | {B} | {total:.2f} | {total / B:.2f} | {int(result.iterations.median())}, "
-                  f"{int(result.iterations.max())} | {share:.0%} | {sum(s == 'converged' for s in result.status)}/{B} |")
+                  f"{int(result.iterations.max())} | {share:.0%} | {per_knot:.2f} | {sum(s == 'converged' for s in result.status)}/{B} |")
 
 
 def free_motion(robot, args, options):

@@ -18,7 +18,7 @@ import torch
 
 from sydebo.kinematics import frame_pose
 from sydebo.to import ADMMOptions, OCProblem, TOResult, contact_blocks, solve_admm
-from sydebo.to.contact_models import (GRAVITY, TCP_FRAME, HoldModel, PushModel, ThrowModel, gripper_point,
+from sydebo.to.contact_models import (GRAVITY, TCP_FRAME, ContactConfig, HoldModel, PushModel, ThrowModel, gripper_point,
                                       matrix_to_quaternion)
 from sydebo.to.contact_modes import hold_weights, push_weights, throw_weights
 from sydebo.to.ddp import take_model
@@ -55,17 +55,6 @@ def box_for_size(size) -> BoxObject:
         if np.allclose(box.size, size, atol=1e-6):
             return box
     raise ValueError(f"no known box of size {tuple(size)}; known: {[b.size for b in KNOWN_BOXES]}")
-
-
-@dataclasses.dataclass(frozen=True)
-class ContactConfig:
-    """Contact-model settings: integrator, Baumgarte rate (1/s), table friction of a pushed box,
-    gripper-box friction coefficient (friction-cone block)."""
-
-    integrator: str = "rk4"
-    stabilisation: float = 50.0
-    table_friction: float = 0.3
-    gripper_friction: float = 1.0
 
 
 def _rows(value, B, dtype, device, width=None) -> torch.Tensor:
@@ -137,7 +126,7 @@ def hold_problem(robot, arm_x0, arm_x_goal, N: int, dt, box=RED_BLOCK, grasp_pos
     """
     x0, goal, B = _arm_states(robot, arm_x0, arm_x_goal)
     params = _grasp_parameters(robot, _boxes(box, B), B, grasp_position, grasp_rotation)
-    model = HoldModel(robot, params, config.integrator, config.stabilisation)
+    model = HoldModel(robot, params, config)
     return _problem(robot, model, _with_contact_force(model, _held_state(model, x0)), _held_state(model, goal),
                     N, dt, "hold", hold_weights, weights, config)
 
@@ -152,7 +141,7 @@ def throw_problem(robot, arm_x0, target, N: int, dt, box=RED_BLOCK, grasp_positi
     x0, _, B = _arm_states(robot, arm_x0, None)
     target = _rows(target, B, robot.dtype, robot.device, 3)
     params = dict(_grasp_parameters(robot, _boxes(box, B), B, grasp_position, grasp_rotation), target_height=target[:, 2:])
-    model = ThrowModel(robot, params, config.integrator, config.stabilisation)
+    model = ThrowModel(robot, params, config)
     n = robot.nq
     q_ref = x0[:, :n] if release_q is None else _rows(release_q, B, robot.dtype, robot.device, n)
     start = _with_contact_force(model, _held_state(model, x0))
@@ -181,7 +170,7 @@ def push_problem(robot, arm_x0, box_position, box_target, N: int, dt, box=LARGE_
               "pusher_offset": torch.zeros(B, 3, dtype=dtype, device=device),
               "contact_offset": pose[:, :2, 3] - box_position, "contact_height": pose[:, 2:3, 3],
               "push_direction": pose[:, :2, 0] / pose[:, :2, 0].norm(dim=-1, keepdim=True).clamp_min(1e-12)}
-    model = PushModel(robot, params, config.integrator, config.stabilisation)
+    model = PushModel(robot, params, config)
     layout = model.layout()
     start = torch.zeros(B, model.nx, dtype=dtype, device=device)
     start[:, :2 * n] = x0
@@ -198,11 +187,9 @@ def _problem(robot, model, x0, x_goal, N, dt, mode, default_weights, overrides, 
     if unknown:
         raise ValueError(f"unknown weight arguments {sorted(unknown)}; allowed: Q, R, Qf, u_ref")
     Q, R, Qf = default_weights(model, robot)
-    problem = OCProblem(robot, x0, x_goal, N, dt, Q=overrides.get("Q", Q), R=overrides.get("R", R),
-                        Qf=overrides.get("Qf", Qf), u_ref=overrides.get("u_ref"), integrator=config.integrator,
-                        mode=mode, model=model, state_layout=model.layout(), control_layout={"tau": slice(0, robot.nu)})
-    problem.contact_config = config
-    return problem
+    return OCProblem(robot, x0, x_goal, N, dt, Q=overrides.get("Q", Q), R=overrides.get("R", R),
+                     Qf=overrides.get("Qf", Qf), u_ref=overrides.get("u_ref"), integrator=config.integrator,
+                     mode=mode, model=model, state_layout=model.layout(), control_layout={"tau": slice(0, robot.nu)})
 
 
 # -- feasibility ---------------------------------------------------------------------------------
@@ -270,12 +257,10 @@ def diagnose(problem: OCProblem) -> tuple[str | None, ...]:
 def subproblem(problem: OCProblem, index: torch.Tensor) -> OCProblem:
     """The problems ``index`` of a batch, as a problem of their own (same mode, model parameters)."""
     cost = problem.cost
-    sub = OCProblem(problem.robot, problem.x0[index], problem.x_goal[index], problem.N, problem.dt[index],
-                    Q=cost.Q[index], R=cost.R[index], Qf=cost.Qf[index], u_ref=cost.u_ref[index],
-                    integrator=problem.integrator, mode=problem.mode, model=take_model(problem.model, index),
-                    state_layout=problem.state_layout, control_layout=problem.control_layout)
-    sub.contact_config = getattr(problem, "contact_config", ContactConfig())
-    return sub
+    return OCProblem(problem.robot, problem.x0[index], problem.x_goal[index], problem.N, problem.dt[index],
+                     Q=cost.Q[index], R=cost.R[index], Qf=cost.Qf[index], u_ref=cost.u_ref[index],
+                     integrator=problem.integrator, mode=problem.mode, model=take_model(problem.model, index),
+                     state_layout=problem.state_layout, control_layout=problem.control_layout)
 
 
 def _scatter(full, part, index, dim):
@@ -287,14 +272,13 @@ def solve_contact(problem: OCProblem, blocks=None, options: ADMMOptions | None =
     as status, x = x0 at every knot, u = the quasi-static torque and cost inf.
 
     ``blocks=None``: `contact_blocks` of the mode (contact limits; the friction cone for "push",
-    mu = the problem's ``ContactConfig.gripper_friction``). ``warm``: `solve_admm` warm starts.
+    mu = the model's ``config.gripper_friction``, `ContactConfig`). ``warm``: `solve_admm` warm starts.
     Contact force per knot: ``result.x[..., problem.layout_slice("x", "lambda")]``.
     """
     if problem.mode not in ("hold", "push", "throw"):
         raise ValueError(f"solve_contact is for the contact modes, got mode {problem.mode!r}")
-    config = getattr(problem, "contact_config", ContactConfig())
     if blocks is None:
-        blocks = contact_blocks(problem.robot, problem.mode, mu=config.gripper_friction)
+        blocks = contact_blocks(problem.robot, problem.mode, mu=problem.model.config.gripper_friction)
     reasons = diagnose(problem)
     feasible = torch.tensor([r is None for r in reasons], device=problem.device)
     if bool(feasible.all()):

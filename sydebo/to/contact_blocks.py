@@ -14,6 +14,11 @@ import torch
 from .blocks import BoxBlock, ProjectionBlock, joint_position_box, joint_velocity_box, torque_box
 
 RHO_FORCE = 1e3  # the authors' experimental force block (notes §5.6)
+# The friction cone's penalty in contact_blocks. The authors' 1e3 left the dynamics gaps open on the
+# Fig. 9 Push segment (defect 2e-2 after 700 ADMM iterations at N = 100, 8e-2 at N = 50, with the first
+# DDP-block steps breaking the velocity box); at 10 the gaps stay below 2e-6 and the cone residual
+# falls by 1e-7 (docs/contact.md).
+RHO_FRICTION = 10.0
 DEFAULT_FRICTION = 1.0  # the boxes' friction coefficient in the authors' URDFs (notes §6.3)
 
 
@@ -61,7 +66,7 @@ def normal_force_block(name: str, component: str, size: int, normal: int = 0, rh
     return BoxBlock(name=name, variable="x", component=component, rho=rho, lower=lower, upper=float("inf"))
 
 
-def contact_blocks(robot, mode: str, mu=DEFAULT_FRICTION, rho_force=RHO_FORCE, rho_position=1e4, rho_velocity=1e3,
+def contact_blocks(robot, mode: str, mu=DEFAULT_FRICTION, rho_force=RHO_FRICTION, rho_position=1e4, rho_velocity=1e3,
                    rho_torque=1.0) -> list[ProjectionBlock]:
     """The blocks of a contact mode: joint position/velocity and torque boxes with the robot's contact
     limits (tighter torques, notes §9), and for "push" the friction cone of the gripper-box contact.

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-from .contact_models import HoldModel, PushModel, ThrowModel
+from .contact_models import ContactConfig, HoldModel, PushModel, ThrowModel
 from .problem import MODES, PAPER_Q, PAPER_QF, PAPER_R, ModeSpec
 
 RED_BLOCK = {"mass": 0.1, "inertia": (3.6e-4, 6.15e-5, 3.6e-4)}
@@ -69,16 +69,16 @@ def throw_weights(model, robot):
 
 
 def _hold_model(robot, integrator):
-    return HoldModel(robot, _on(robot, default_hold_parameters()), integrator)
+    return HoldModel(robot, _on(robot, default_hold_parameters()), ContactConfig(integrator))
 
 
 def _throw_model(robot, integrator):
     params = dict(default_hold_parameters(), target_height=_rows([0.0]))
-    return ThrowModel(robot, _on(robot, params), integrator)
+    return ThrowModel(robot, _on(robot, params), ContactConfig(integrator))
 
 
 def _push_model(robot, integrator):
-    return PushModel(robot, _on(robot, default_push_parameters()), integrator)
+    return PushModel(robot, _on(robot, default_push_parameters()), ContactConfig(integrator))
 
 
 def _spec(make_model, weights):

@@ -12,6 +12,7 @@ from sydebo.kinematics import frame_pose
 from sydebo.robot import load_robot
 from sydebo.to import ADMMOptions, solve_ddp
 from sydebo.to.contact_models import GRAVITY, SLIDING_SPEED
+from sydebo.to.experiments import fig9_push_problem
 
 DT = torch.float64
 Q_PUSH = torch.tensor([0.0, 0.7, 0.0, -1.3, 0.0, -0.6, 0.0], dtype=DT)
@@ -59,7 +60,6 @@ def _resimulate_box(problem, result):
     return state
 
 
-@pytest.mark.slow
 def test_push_box_reaches_target_in_resimulation(robot):
     problem, target = _push(robot, 30, 0.02, travel=0.1)
     result = solve_ddp(problem)
@@ -85,7 +85,6 @@ def test_throw_target_out_of_range_gets_a_status(robot):
     assert diagnose(problem) == (None, TARGET_OUT_OF_RANGE)
 
 
-@pytest.mark.slow
 def test_throw_lands_in_bin_within_limits(robot):
     """ADMM throw swing: an independent ballistic flight (scipy, with a ground event) from the release
     state lands within the bin opening; the release respects the joint velocity and torque limits."""
@@ -114,18 +113,32 @@ def test_throw_lands_in_bin_within_limits(robot):
     assert (stage1.x[0, :, 7:14].abs() > limits.qd_max).any()  # the limits were active
 
 
-@pytest.mark.slow
-def test_fig9_push_residuals(robot):
-    """Paper Fig. 9 (Push): 100 knots; the normalised accumulated residual (docs/to.md: sum_k ||S x_k - xbar_k||
-    after iteration p over its value after iteration 1) of every active block falls below 1e-3, and
-    the friction cone holds at the end."""
-    problem, target = _push(robot, 100, 0.01)
+def _fig9_push(robot, N, dt, travel, iterations, defect):
+    """Fig. 9 (Push): the normalised accumulated residual (docs/to.md: sum_k ||S x_k - xbar_k|| after
+    iteration p over its value after iteration 1) of every active block below 1e-3, the dynamics gaps
+    closed to ``defect``, the friction cone active, and the box re-simulated within 1 cm of its target."""
+    problem = fig9_push_problem(robot, N, dt, travel)
+    target = problem.x_goal[0, problem.layout_slice("x", "box_position")]
     stage1 = solve_ddp(problem)
-    result = solve_contact(problem, options=ADMMOptions(max_iterations=300, eps_abs=1e-5, eps_rel=1e-5), warm_start=stage1)
+    assert stage1.status == ("converged",)
+    result = solve_contact(problem, options=ADMMOptions(max_iterations=iterations, eps_abs=1e-5, eps_rel=1e-5),
+                           warm_start=stage1)
     normalised = result.normalized_residuals()
     active = [name for name, history in result.residuals.items() if history[0, 0] > 0]
-    assert {"joint_velocity", "friction"} <= set(active)
+    assert "friction" in active
     for name in active:
         assert normalised[name][-1, 0] < 1e-3, (name, normalised[name][-1, 0].item())
+    assert result.defect[0] <= defect and torch.isfinite(result.cost).all()
     end = _resimulate_box(problem, result)
     assert np.linalg.norm(end[:2] - target.numpy()) <= 0.01
+
+
+def test_fig9_push_residuals_small(robot):
+    """The default suite's size: N = 30, dt = 0.02 s, a 10 cm stroke, 40 ADMM iterations (gaps 3e-5 then)."""
+    _fig9_push(robot, 30, 0.02, 0.1, 40, defect=1e-4)
+
+
+@pytest.mark.slow
+def test_fig9_push_residuals(robot):
+    """The paper's size: 100 knots (dt = 0.01 s), a 15 cm stroke, 600 ADMM iterations."""
+    _fig9_push(robot, 100, 0.01, 0.15, 600, defect=1e-5)
