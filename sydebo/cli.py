@@ -1,8 +1,8 @@
 """Command line: ``python -m sydebo demo``, ``plan``, ``track`` and ``figures``.
 
-The demo runs the main job on the embedded default scene. Until the planner lands it is a batched
-closed-loop rollout of the IIWA7 (computed-torque control to random joint goals, RK4 with the torch
-dynamics), written to a run folder. ``plan`` runs the bilevel planner (`sydebo.planner`) on a scene and
+The demo runs the main job on the embedded default scene: the clutter scene planned end to end
+(``plan`` with ``experiments/configs/planner_quick.yaml``) and tracked on MuJoCo (``track``), in one run
+folder. ``plan`` runs the bilevel planner (`sydebo.planner`) on a scene and
 writes its run folder, ``plan.json`` and ``actions.txt`` (the action table). ``track`` executes a run
 folder's plan on MuJoCo (`sydebo.sim.track_run`) with and without feed-forward and adds the tracking
 tables to the folder. ``figures`` re-runs the figure notebooks (`sydebo.figures`) and writes their PNG
@@ -14,20 +14,16 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
-import platform
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from . import __version__
-from .dynamics import rk4_step, rnea
-from .kinematics import frame_pose
-from .robot import load_robot
+from .datafiles import DATA_DIR
 
 DEFAULT_RUNS = Path("runs")
+# quick settings (dt 0.05, capped stage-1 DDP): the demo's plan takes about 2 minutes on 2 cores
+DEMO_CONFIG = DATA_DIR.parent / "experiments" / "configs" / "planner_quick.yaml"
 
 
 def _run_folder(out: str | None, prefix: str) -> Path:
@@ -39,60 +35,20 @@ def _run_folder(out: str | None, prefix: str) -> Path:
     return folder
 
 
-def demo_rollout(batch: int, horizon: float, step: float, seed: int) -> dict[str, np.ndarray]:
-    """Computed-torque control of a batch of IIWA7s from rest at q = 0 to random joint goals."""
-    robot = load_robot()
-    generator = torch.Generator().manual_seed(seed)
-    limits = robot.planning_limits
-    goals = (2 * torch.rand(batch, robot.nq, generator=generator, dtype=robot.dtype) - 1) * 0.8 * limits.q_max
-    x = torch.zeros(batch, robot.nx, dtype=robot.dtype)
-    kp, kd = 25.0, 10.0  # critically damped joint-space error dynamics (natural frequency 5 rad/s)
-    steps = int(round(horizon / step))
-    states, torques = [x], []
-    for _ in range(steps):
-        q, qd = x[:, : robot.nq], x[:, robot.nq :]
-        tau = rnea(robot, q, qd, kp * (goals - q) - kd * qd)
-        tau = torch.clamp(tau, -limits.tau_max, limits.tau_max)
-        x = rk4_step(robot, x, tau, step)
-        states.append(x)
-        torques.append(tau)
-    states = torch.stack(states, 1)
-    tcp = frame_pose(robot, states[..., : robot.nq], "wsg_tcp")[..., :3, 3]
-    return {
-        "t": np.arange(steps + 1) * step,
-        "q_goal": goals.numpy(),
-        "x": states.numpy(),
-        "tau": torch.stack(torques, 1).numpy(),
-        "tcp_position": tcp.numpy(),
-    }
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
+    """The main job: plan the embedded clutter scene end to end (stage 1 and refinement), write its run
+    folder, then execute it on MuJoCo and add the tracking results to the folder."""
     folder = _run_folder(args.out, "demo")
-    start = time.perf_counter()
-    result = demo_rollout(args.batch, args.horizon, args.dt, args.seed)
-    elapsed = time.perf_counter() - start
-    np.savez_compressed(folder / "rollout.npz", **result)
-    final_error = np.abs(result["x"][:, -1, :7] - result["q_goal"]).max(axis=1)
-    lines = ["rollout,final_joint_error_rad,peak_torque_nm,tcp_travel_m"]
-    for b in range(args.batch):
-        travel = np.linalg.norm(np.diff(result["tcp_position"][b], axis=0), axis=1).sum()
-        lines.append(f"{b},{final_error[b]:.6g},{np.abs(result['tau'][b]).max():.6g},{travel:.6g}")
-    (folder / "summary.csv").write_text("\n".join(lines) + "\n")
-    meta = {
-        "command": "demo",
-        "sydebo": __version__,
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "config": {"batch": args.batch, "horizon_s": args.horizon, "dt_s": args.dt, "seed": args.seed},
-        "wall_time_s": elapsed,
-        "max_final_joint_error_rad": float(final_error.max()),
-    }
-    (folder / "run.json").write_text(json.dumps(meta, indent=2) + "\n")
-    print(f"demo: {args.batch} IIWA7 rollouts of {args.horizon:g} s (RK4, dt {args.dt:g} s) in {elapsed:.2f} s; "
-          f"worst final joint error {final_error.max():.2e} rad")
-    print(f"output written to {folder.resolve()}")
-    return 0
+    plan_args = argparse.Namespace(scene=args.scene, config=args.config, solutions=1, no_decompose=False,
+                                   seed=args.seed, out=str(folder))
+    status = cmd_plan(plan_args)
+    if status != 0 or args.no_track:
+        return status
+    track_args = argparse.Namespace(run_dir=str(folder), no_feedforward=False, no_pd=False, joint_damping="zero",
+                                    integrator="euler", no_payload_model=False, mcap_only=False)
+    status = cmd_track(track_args)
+    print(f"demo output in {folder.resolve()} (replay: {(folder / 'replay.html').resolve()})")
+    return status
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -198,12 +154,12 @@ def cmd_figures(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sydebo", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="run the main job on the embedded default scene")
+    demo = sub.add_parser("demo", help="plan the embedded clutter scene end to end and track it on MuJoCo")
     demo.add_argument("--out", help="run folder (default: runs/demo-TIMESTAMP)")
-    demo.add_argument("--batch", type=int, default=64, help="number of rollouts simulated together")
-    demo.add_argument("--horizon", type=float, default=3.0, help="seconds simulated")
-    demo.add_argument("--dt", type=float, default=0.01, help="RK4 step in seconds")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--scene", default="clutter", help="scene name or YAML (default: the embedded clutter scene)")
+    demo.add_argument("--config", default=str(DEMO_CONFIG), help="planner config YAML (default: planner_quick.yaml)")
+    demo.add_argument("--seed", type=int, default=0, help="seed of the IK restarts")
+    demo.add_argument("--no-track", action="store_true", help="plan only, skip the MuJoCo tracking")
     demo.set_defaults(handler=cmd_demo)
     planner = sub.add_parser("plan", help="plan a scene with the bilevel planner and write its run folder")
     planner.add_argument("scene", help="clutter, conveyor or a scene YAML file")
@@ -235,10 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "batch", 1) < 1 or getattr(args, "horizon", 1.0) <= 0 or getattr(args, "dt", 1.0) <= 0:
-        parser.error("--batch must be >= 1 and --horizon, --dt positive")
+    args = build_parser().parse_args(argv)
     return args.handler(args)
 
 

@@ -5,28 +5,45 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 
-def test_demo_writes_a_run_folder_and_says_where(tmp_path):
+def run_demo(args, timeout):
+    return subprocess.run([sys.executable, "-m", "sydebo", "demo", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_demo_plans_tracks_and_says_where(tmp_path):
+    """The demo's wiring on a generated two-box scene (the real one, the embedded clutter scene, is the
+    slow test below): plan with refinement, the run folder, then the tracking results added to it."""
+    from sydebo.records import load_run
+    from sydebo.scenes import generate_clutter_scene, save_scene
+
+    scene_file = tmp_path / "two_boxes.yaml"
+    save_scene(generate_clutter_scene(2, seed=0, group_size=2), scene_file)
     out = tmp_path / "demo"
-    done = subprocess.run([sys.executable, "-m", "sydebo", "demo", "--out", str(out), "--batch", "4", "--horizon", "1.5"],
-                          capture_output=True, text=True, timeout=300, check=True)
-    assert str(out.resolve()) in done.stdout
-    rollout = np.load(out / "rollout.npz")
-    assert rollout["x"].shape == (4, 151, 14) and rollout["tau"].shape == (4, 150, 7)
-    meta = json.loads((out / "run.json").read_text())
-    assert meta["config"]["batch"] == 4
-    # The controller really drives the simulated arms to their goals.
-    assert np.abs(rollout["x"][:, -1, :7] - rollout["q_goal"]).max() < 0.05
-    assert np.abs(rollout["x"][:, 0, :7]).max() == 0.0
+    done = run_demo(["--scene", str(scene_file), "--out", str(out)], timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert f"demo output in {out.resolve()}" in done.stdout
+    for name in ("run.mcap", "replay.html", "summary.parquet", "plan.json", "actions.txt", "tracking.parquet"):
+        assert (out / name).is_file(), name
+    assert "PD + feed-forward" in done.stdout and "(release iiwa box_0 table_1)" in done.stdout
+    record = load_run(out)
+    assert len(record["actions"]) == 8 and not record["tracking"].empty
 
 
-@pytest.mark.parametrize("flag", [["--batch", "0"], ["--dt", "-1"]])
-def test_demo_rejects_bad_arguments(flag):
-    done = subprocess.run([sys.executable, "-m", "sydebo", "demo", *flag], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2 and "must be" in done.stderr
+@pytest.mark.slow
+def test_demo_on_the_embedded_clutter_scene(tmp_path):
+    out = tmp_path / "demo"
+    done = run_demo(["--out", str(out)], timeout=1200)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["status"] == "solved" and len(summary["actions"]) == 24
+    assert (out / "tracking.json").is_file()
+
+
+def test_demo_rejects_bad_arguments(tmp_path):
+    done = run_demo(["--scene", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "x")], timeout=60)
+    assert done.returncode == 2 and "missing.yaml" in done.stderr
 
 
 def test_plan_writes_the_run_folder_and_an_action_table(tmp_path):

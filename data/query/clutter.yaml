@@ -34,7 +34,8 @@ side_grasp:
   durations: [2.5, 0.75]
   close_duration: 1.0
 table:
-  approach: 0.15           # pre-place 0.40 - 0.25 above the place pose (notes §4.2)
+  approach: 0.25           # pre-place above the place pose; the authors had 0.15 (0.40 - 0.25, notes §4.2), which
+                           # carries the box through a 0.17 m box already on the table (box_5 hit box_0 in MuJoCo)
   clearance: 0.005
   durations: [2.5, 0.75]
   release_duration: 1.0
