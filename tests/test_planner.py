@@ -350,3 +350,19 @@ def pose_matrix(pose7: np.ndarray) -> np.ndarray:
     matrix[:3, :3] = quaternion_to_matrix(torch.from_numpy(pose7[3:])).numpy()
     matrix[:3, 3] = pose7[:3]
     return matrix
+
+
+@pytest.mark.slow
+def test_real_clutter_eight_solutions(robot):
+    """`--solutions 8` on the paper's clutter scene, stage 1 (about 70 s): 8 distinct 24-action sequences
+    with distinct costs, best first, all reaching the goal; they differ in grasp choices and ordering."""
+    scene = load_scene("clutter")
+    plans = plan(scene, n_solutions=8, config=STAGE1, robot=robot)
+    assert len(plans) == 8 and all(p.solved for p in plans)
+    assert len({tuple(p.actions) for p in plans}) == 8
+    costs = [p.total_cost for p in plans]
+    assert costs == sorted(costs) and len(set(costs)) == 8
+    assert all(len(p.actions) == 24 and replay_reaches_goal(scene, p.actions) for p in plans)
+    verbs = {tuple(a.split()[0] for a in p.actions) for p in plans}  # grasp choices (top/side) vary
+    order = {tuple(a.split()[2] for a in p.actions if a.startswith("(grasp")) for p in plans}  # box order varies
+    assert len(verbs) > 1 and len(order) > 1
