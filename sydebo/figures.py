@@ -15,6 +15,9 @@ NOTEBOOKS_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
 # notebook -> parameters of the paper-size run (docs/notebooks.md)
 PAPER_SIZE = {
+    "01_clutter_sorting": {"boxes": None, "n_solutions": 8},
+    "02_conveyor_belt": {"boxes": None, "refine": True},
+    "03_scalability": {"table": "experiments/results/scalability/table.parquet"},
     "04_admm_residuals": {"N": 100, "max_iterations": 600},
     "05_tracking": {"N": 100, "dt": 0.01},
 }
@@ -59,12 +62,21 @@ def run_notebook(path: str | Path, parameters: dict, workdir: str | Path, timeou
 
 def regenerate(figures_dir: str | Path = "figures", workdir: str | Path = "/tmp/sydebo-figures",
                size: str = "paper") -> list[Path]:
-    """Run every figure notebook (``size="paper"`` or ``"small"``) into ``figures_dir``; returns the files."""
+    """Run every figure notebook (``size="paper"`` or ``"small"``) into ``figures_dir``; returns the files.
+
+    A notebook that fails (e.g. ``03_scalability`` before the scalability sweep's table exists) does not stop
+    the others; after all have run, `NotebookError` names every failure."""
     if size not in ("paper", "small"):
         raise ValueError(f"size must be 'paper' or 'small', got {size!r}")
     figures_dir = Path(figures_dir).resolve()
     before = set(figures_dir.glob("*")) if figures_dir.exists() else set()
+    failures = []
     for name, paper in PAPER_SIZE.items():
         parameters = dict(paper if size == "paper" else {}, figures_dir=str(figures_dir))
-        run_notebook(NOTEBOOKS_DIR / f"{name}.ipynb", parameters, workdir)
+        try:
+            run_notebook(NOTEBOOKS_DIR / f"{name}.ipynb", parameters, workdir)
+        except NotebookError as error:
+            failures.append(str(error))
+    if failures:
+        raise NotebookError(f"{len(failures)} of {len(PAPER_SIZE)} notebooks failed: " + "; ".join(failures))
     return sorted(p for p in figures_dir.glob("*") if p not in before or p.stat().st_size > 0)

@@ -103,5 +103,6 @@ def test_figures_command_writes_png_and_pdf(tmp_path):
                                "IPYTHONDIR": str(tmp_path / "ipython"), "JUPYTER_CONFIG_DIR": str(tmp_path / "jupyter")})
     assert done.returncode == 0, done.stderr[-2000:]
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["fig8_tracking.pdf", "fig8_tracking.png", "fig9_admm_residuals.pdf", "fig9_admm_residuals.png"]
+    stems = ["conveyor_belt", "fig6_clutter_bifurcation", "fig7_scalability", "fig8_tracking", "fig9_admm_residuals"]
+    assert names == sorted(f"{stem}.{suffix}" for stem in stems for suffix in ("pdf", "png"))
     assert all(str(out / name) in done.stdout for name in names)

@@ -4,7 +4,9 @@ Each notebook is executed by ``sydebo.figures.run_notebook`` (nbclient) into a t
 kernel ``python3`` of this interpreter and ``MPLBACKEND=Agg``. The cell it injects after the papermill
 ``parameters`` cell points ``figures_dir`` at the temporary folder, so the run writes nothing into the
 repository, and checks that the kernel runs in this interpreter's environment. The notebooks end with their own check of the figure's claim
-(residuals fall; feed-forward tracks better than PD alone), which fails the cell and so the test.
+(the K best clutter plans bifurcate; belt contacts meet the belt's prediction and throws land in their bin; the
+single search tree does no less work than the decomposed chain, or at the smoke size both agree; residuals fall;
+feed-forward tracks better than PD alone), which fails the cell and so the test.
 """
 
 import os
@@ -22,7 +24,10 @@ jupyter_client = pytest.importorskip("jupyter_client")
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 # notebook -> (figure file stem, PNG size in pixels: figsize x dpi as the notebook sets them)
 FIGURES = {
-    "04_admm_residuals": ("fig9_admm_residuals", (1050, 600)),
+    "01_clutter_sorting": ("fig6_clutter_bifurcation", (1560, 660)),
+    "02_conveyor_belt": ("conveyor_belt", (1540, 1100)),
+    "03_scalability": ("fig7_scalability", (1440, 552)),
+    "04_admm_residuals": ("fig9_admm_residuals", (1650, 600)),
     "05_tracking": ("fig8_tracking", (1650, 540)),
 }
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
