@@ -38,13 +38,16 @@ from sydebo.query import GeometricQuery, MotionRequest, batch_segments, load_que
 from sydebo.query import Segment as QuerySegment
 from sydebo.query import MODES as QUERY_MODES
 from sydebo.records import load_rundata, write_run
-from sydebo.robot import RobotModel, load_robot
+from sydebo.contact import BoxObject, box_for_size
+from sydebo.dynamics import forward_dynamics, rnea
+from sydebo.kinematics import frame_jacobian
+from sydebo.robot import RobotModel, load_robot, with_payload
 from sydebo.scenes import Scene, scene_to_dict
 from sydebo.search import EdgeCost, RefineResult, Root, SearchConfig, SearchResult, Solution, search_chain, search_subtask
 from sydebo.symbolic import problem_from_scene
 from sydebo.symbolic.errors import SymbolicError
 from sydebo.to import MODES as TO_MODES
-from sydebo.to.contact_models import matrix_to_quaternion
+from sydebo.to.contact_models import ContactConfig, matrix_to_quaternion
 from sydebo.to import ADMMOptions, DDPOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm, solve_ddp
 from sydebo.trajectory import RunData, Segment
 
@@ -52,6 +55,7 @@ from sydebo.trajectory import RunData, Segment
 STAND_IN_MODES = {"free": "free", "hold": "free", "push": "free", "throw": "free"}
 # Query modes in which the action's box moves with the gripper.
 _CARRYING_MODES = {"hold", "throw"}
+PAYLOAD_DENSITY = 500.0  # kg/m^3 of a held box whose size matches none of the notes' models (as sydebo.sim)
 
 ProgressFn = Callable[[str, dict], None]
 
@@ -162,6 +166,15 @@ def resolve_to_modes(robot: RobotModel) -> dict[str, str]:
 # edge payloads
 # ------------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
+class Payload:
+    """A held box merged into the arm: the loaded ``model`` (`with_payload`) and its JSON ``spec`` (box,
+    frame, mass, principal inertia, pose in the frame) recorded in the plan."""
+
+    model: RobotModel
+    spec: Mapping[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
 class SegmentSolution:
     """One query segment's optimised trajectory: ``x [N+1, 14]``, ``u [N, 7]``, its J, solver status,
     largest dynamics gap and (stage 2) ADMM iterations and residual histories per block."""
@@ -177,6 +190,7 @@ class SegmentSolution:
     residuals: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
     limit_excess: Mapping[str, float] = dataclasses.field(default_factory=dict)
     warm_start: str | None = None  # stage 2: "stage1" or "cubic" (`_Planner._refine_segment`)
+    payload: "Payload | None" = None  # stage 2 of a carrying piece: the arm with the held box merged in
 
 
 @dataclasses.dataclass(frozen=True)
@@ -294,6 +308,7 @@ class _Planner:
                        "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0,
                        "stage2_cubic_restarts": 0}
         self.times = {"query": 0.0, "stage1_ddp": 0.0, "stage2_admm": 0.0}
+        self._payloads: dict[tuple[str, bytes], Payload] = {}
         self._searches = 0
 
     def _emit(self, kind: str, **data) -> None:
@@ -351,15 +366,17 @@ class _Planner:
         edges, costs = [], []
         started = time.perf_counter()
         try:
-            for node in path[1:]:
+            for parent, node in zip(path[:-1], path[1:]):
                 stage1: EdgeSolution = node.payload
+                carried = node.world[0].held or parent.world[0].held
                 pieces = []
                 for piece in stage1.segments:
                     short = self._too_short(piece.segment, x)
                     if short:
                         return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
                                                   f"infeasible: {short}")
-                    refined = self._refine_segment(piece, x)
+                    carrying = carried is not None and piece.segment.mode in _CARRYING_MODES
+                    refined = self._refine_segment(piece, x, self._carrying(carried) if carrying else None)
                     if refined.status != "converged":
                         return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
                                                   f"DDP-ADMM ended {refined.status}")
@@ -391,12 +408,14 @@ class _Planner:
         return (f"joint {joint + 1} must move {float((segment.x_goal[joint] - x0[joint]).abs()):.3f} rad in {duration:.2f} s, "
                 f"which takes at least {float(needed.values):.2f} s at its velocity limit {float(qd_max[joint]):.2f} rad/s")
 
-    def _refine_segment(self, piece: SegmentSolution, x0: torch.Tensor) -> SegmentSolution:
+    def _refine_segment(self, piece: SegmentSolution, x0: torch.Tensor, payload: "Payload | None" = None) -> SegmentSolution:
         """DDP-ADMM of one segment from x0, warm-started from its stage-1 solution (the paper's choice) and,
         if that does not converge, once more from the cubic joint-space interpolation inside the boxes
-        (`sydebo.to.cubic_warm_start`): a stage-1 solution far outside the velocity box can make ADMM diverge."""
+        (`sydebo.to.cubic_warm_start`): a stage-1 solution far outside the velocity box can make ADMM diverge.
+        ``payload``: the arm with the held box merged into its last link (`_carrying`), for carrying pieces."""
         segment = piece.segment
-        problem = OCProblem(self.robot, x0, segment.x_goal, segment.N, segment.dt, mode=piece.to_mode)
+        robot = payload.model if payload is not None else self.robot
+        problem = OCProblem(robot, x0, segment.x_goal, segment.N, segment.dt, mode=piece.to_mode)
         x_init = piece.x.clone()
         x_init[0] = x0  # the stage-1 solution started at the query's nominal state
         result = self._admm(problem, x_init, piece.u)
@@ -408,7 +427,25 @@ class _Planner:
         residuals = {name: history[:, 0].detach().cpu().numpy() for name, history in result.residuals.items()}
         return SegmentSolution(segment, piece.to_mode, result.x[0], result.u[0], float(result.cost[0]), result.status[0],
                                float(result.defect[0]), int(result.admm_iterations[0]), residuals,
-                               self._limit_excess(result.x[0], result.u[0]), warm_start)
+                               self._limit_excess(result.x[0], result.u[0]), warm_start, payload)
+
+    def _carrying(self, held) -> "Payload":
+        """The arm with ``held`` (a `HeldBox`) merged into the link carrying the TCP (`with_payload`): the
+        rigid grasp as a composite body. Box mass and inertia: the notes' box models, matched by size
+        (`sydebo.contact.box_for_size`); other sizes: a uniform box of density `PAYLOAD_DENSITY`."""
+        key = (held.name, held.grasp.tobytes())
+        if key not in self._payloads:
+            size = self.query.scene.box(held.name).size
+            try:
+                box = box_for_size(size)
+            except ValueError:
+                box = BoxObject.uniform(PAYLOAD_DENSITY * float(np.prod(size)), size)
+            frame = self.query.config.ik.frame
+            model = with_payload(self.robot, frame, np.array(held.grasp), box.mass, box.inertia)
+            spec = {"box": held.name, "frame": frame, "mass": box.mass, "inertia": list(box.inertia),
+                    "pose": np.asarray(held.grasp).tolist()}
+            self._payloads[key] = Payload(model, spec)
+        return self._payloads[key]
 
     def _admm(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
         result = solve_admm(problem, self.blocks, self.config.admm, x_init=x_init[None], u_init=u_init[None])
@@ -429,16 +466,19 @@ class _Planner:
         return RefineResult(False, reason=reason)
 
 
-def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, discrete_cost: float,
-                    held_before, tcp_pose: Callable[[torch.Tensor], np.ndarray]) -> Segment:
-    """The optimised pieces of one action joined into one `Segment` (shared boundary knots once).
+def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subtask: int, discrete_cost: float,
+                    planner: "_Planner") -> Segment:
+    """The optimised pieces of one action joined into one `Segment` (shared boundary knots once), with the
+    boxes it moves (``object_poses``) and the contact wrench per interval (``lam``, `_wrenches`).
 
-    The box in the gripper during the action (held after it, or before it for a release) is recorded in
-    ``object_poses`` at every knot: its pose = TCP(q_k) ∘ grasp, the query's grasp transform, so a placed
-    box is recorded where the refined trajectory left it, not at the query's nominal slot. During a grasp
-    it stands at its pose when the fingers have closed, during a release at its pose when they open (the
-    arm is not exactly still in those stationary segments: ~1 mm)."""
-    t, x, u, gripper, residuals, pieces = [], [], [], [], {}, []
+    The box in the gripper during the action (held after it, or before it for a release) is recorded at
+    every knot: its pose = TCP(q_k) ∘ grasp, the query's grasp transform, so a placed box is recorded where
+    the refined trajectory left it, not at the query's nominal slot. During a grasp it stands at its pose
+    when the fingers have closed, during a release at its pose when they open (the arm is not exactly
+    still in those stationary segments: ~1 mm); a thrown box flies ballistically after the release; a
+    pushed box keeps its pose relative to the TCP from the stroke's start (`parent_world`: the world before
+    the action)."""
+    t, x, u, gripper, residuals, pieces, wrenches = [], [], [], [], {}, [], []
     width = gripper_start
     for i, piece in enumerate(edge.segments):
         s = piece.segment
@@ -446,6 +486,7 @@ def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, disc
         t.append(s.t_start + np.arange(s.N + 1)[first:] * s.dt)
         x.append(piece.x.detach().cpu().numpy()[first:])
         u.append(piece.u.detach().cpu().numpy())
+        wrenches.append(_wrenches(piece, parent_world, planner))
         # the finger command moves linearly from the previous opening to this piece's over the piece
         gripper.append(np.linspace(width, s.gripper_width, s.N + 1)[first:])
         width = s.gripper_width
@@ -453,32 +494,81 @@ def _action_segment(edge: EdgeSolution, gripper_start: float, subtask: int, disc
         pieces.append({"name": s.name, "mode": s.mode, "to_mode": piece.to_mode, "N": s.N, "dt": s.dt,
                        "status": piece.status, "cost": piece.cost, "defect": piece.defect,
                        "admm_iterations": piece.admm_iterations, "warm_start": piece.warm_start,
+                       "payload": None if piece.payload is None else dict(piece.payload.spec),
                        "limit_excess": dict(piece.limit_excess)})
     x = np.concatenate(x)
     statuses = {p["status"] for p in pieces}
     request = edge.request
     carrying = any(p.segment.mode in _CARRYING_MODES for p in edge.segments)
     nq = x.shape[1] // 2
-    held_after = request.world.held
+    tcp = planner.query.tcp_pose(torch.from_numpy(x[:, :nq]))
+    held_before, held_after = parent_world.held, request.world.held
     held = held_after or held_before
-    object_poses = {}
+    boxes = {}
     if held is not None:
-        box = tcp_pose(torch.from_numpy(x[:, :nq])) @ held.grasp
+        box = tcp @ held.grasp
         if held_before is None:  # a grasp: the box stands still until the fingers have closed
             box = np.broadcast_to(box[-1], box.shape)
         elif request.throw is not None:  # carried to the release, then ballistic
-            box = _thrown(box, x, t, edge, held, request.world.boxes[held.name].pose[2, 3], tcp_pose)
+            box = _thrown(box, x, t, edge, held, request.world.boxes[held.name].pose[2, 3], planner.query.tcp_pose)
         elif held_after is None:  # a release: the box stays where the hand put it down
             box = np.broadcast_to(box[0], box.shape)
+        boxes[held.name] = box
+    elif request.action.verb == "push":
+        name = request.action.box
+        start = parent_world.box_pose(name, edge.segments[0].segment.t_start)
+        boxes[name] = tcp @ (np.linalg.inv(tcp[0]) @ start)
+    object_poses = {}
+    for name, box in boxes.items():
         quaternion = matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(box[:, :3, :3]))).numpy()
-        object_poses[held.name] = np.concatenate((box[:, :3, 3], quaternion), 1)
+        object_poses[name] = np.concatenate((box[:, :3, 3], quaternion), 1)
     return Segment(action=request.action.name, t=np.concatenate(t), q=x[:, :nq], qd=x[:, nq:], tau=np.concatenate(u),
-                   gripper=np.concatenate(gripper), held_object=request.action.box if carrying else None,
-                   object_poses=object_poses,
+                   lam=np.concatenate(wrenches), gripper=np.concatenate(gripper),
+                   held_object=request.action.box if carrying else None, object_poses=object_poses,
                    cost=edge.cost, status="converged" if statuses == {"converged"} else ",".join(sorted(statuses)),
                    residuals=residuals,
                    info={"subtask": subtask, "stage": edge.stage, "discrete_cost": discrete_cost, "wait": request.wait,
                          "pieces": pieces})
+
+
+def _wrenches(piece: SegmentSolution, parent_world, planner: "_Planner") -> np.ndarray:
+    """λ of a piece, ``[N, 6]`` per interval: the wrench (force N; torque N m, about the TCP, world axes)
+    the gripper applies to the box it holds or pushes; zeros without contact.
+
+    Carrying (the piece optimised with the box merged into the arm, `_Planner._carrying`): the torques
+    beyond the bare arm's inverse dynamics at the same motion, Δτ = τ − RNEA_arm(q, q̇, q̈) with q̈ the
+    loaded arm's forward dynamics, are Jᵀ λ for the TCP Jacobian J (6 × 7, full rank away from
+    singularities): λ = (Jᵀ)⁺ Δτ, exactly the box's m (a − g) and its torque. Pushing (optimised as free
+    arm motion, so τ does not carry it): the force that slides the box with the TCP on its support,
+    m a + μ m g v̂ (Coulomb, μ = `ContactConfig.table_friction`, v relative to the support, horizontal).
+    """
+    s, robot = piece.segment, planner.robot
+    lam = np.zeros((s.N, 6))
+    nq = robot.nq
+    x, u = piece.x.detach(), piece.u.detach()
+    rotation = planner.query.base[:3, :3]
+    if piece.payload is not None:
+        q, qd = x[:-1, :nq], x[:-1, nq:]
+        qdd = forward_dynamics(piece.payload.model, q, qd, u)
+        extra = u - rnea(robot, q, qd, qdd)
+        jacobian = frame_jacobian(robot, q, planner.query.config.ik.frame)  # base axes
+        local = torch.linalg.lstsq(jacobian.mT, extra[..., None]).solution[..., 0].cpu().numpy()
+        lam = np.concatenate((local[:, :3] @ rotation.T, local[:, 3:] @ rotation.T), 1)
+    elif s.mode == "push" and s.box is not None:
+        size = planner.query.scene.box(s.box).size
+        try:
+            mass = box_for_size(size).mass
+        except ValueError:
+            mass = PAYLOAD_DENSITY * float(np.prod(size))
+        jacobian = frame_jacobian(robot, x[:, :nq], planner.query.config.ik.frame)
+        velocity = (jacobian[:, :3] @ x[:, nq:, None])[..., 0].cpu().numpy() @ rotation.T  # TCP = box, world
+        velocity[:, 2] = 0.0
+        relative = velocity - parent_world.boxes[s.box].velocity  # to the support (the belt moves)
+        acceleration = np.diff(velocity, axis=0) / s.dt
+        speed = np.linalg.norm(relative[:-1], axis=1, keepdims=True)
+        sliding = np.where(speed > 1e-9, relative[:-1] / np.maximum(speed, 1e-300), 0.0)
+        lam[:, :3] = mass * (acceleration + ContactConfig().table_friction * planner.query.config.gravity * sliding)
+    return lam
 
 
 def _thrown(box: np.ndarray, x: np.ndarray, t: list, edge: EdgeSolution, held, rest_z: float,
@@ -584,11 +674,11 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     results = {id(t): r for t, r in searches}
     plans = []
     for subtasks, solutions, cost in candidates:
-        segments, gripper, held = [], planner.query.config.gripper.open_width, None
+        segments, gripper = [], planner.query.config.gripper.open_width
         for k, solution in enumerate(solutions):
-            for node, edge in zip(solution.path[1:], solution.payloads):
-                segments.append(_action_segment(edge, gripper, k, node.discrete_cost, held, planner.query.tcp_pose))
-                gripper, held = edge.segments[-1].segment.gripper_width, edge.request.world.held
+            for parent, node, edge in zip(solution.path[:-1], solution.path[1:], solution.payloads):
+                segments.append(_action_segment(edge, parent.world[0], gripper, k, node.discrete_cost, planner))
+                gripper = edge.segments[-1].segment.gripper_width
         search_cost = sum(s.search_cost - s.path[0].g for s in solutions)
         entries = [_subtask_entry(t, results.get(id(t)), s) for t, s in zip(subtasks, solutions)]
         report = (f"solved: {len(segments)} actions in {len(subtasks)} subtask(s), total cost {cost:.6g}"

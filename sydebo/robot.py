@@ -386,3 +386,31 @@ def load_robot(name: str = "iiwa7", dtype: torch.dtype = torch.float64, device="
         contact_limits=contact,
     )
     return model.to(device=device, dtype=dtype)
+
+
+def with_payload(robot: RobotModel, frame: str, pose, mass: float, inertia) -> RobotModel:
+    """The robot carrying a rigid payload: a body of ``mass`` (kg) and principal ``inertia`` (3 values,
+    kg m², about its centre in its own axes) whose centre and axes are ``pose`` (4x4) in ``frame``'s
+    coordinates, merged into the body that carries ``frame`` (composite rigid body: mass, first moment
+    m c and rotational inertia about the body origin R I Rᵀ + m (|c|² 1 − c cᵀ) add up). A box held
+    rigidly by the gripper is such a payload. The limits and frames are the robot's."""
+    spec = robot.frame(frame)
+    if spec.body < 0:
+        raise ValueError(f"frame {frame!r} is fixed to the base: a payload there does not move with the arm")
+    if mass < 0 or len(inertia) != 3 or min(inertia) < 0:
+        raise ValueError(f"payload needs mass >= 0 and 3 principal inertias >= 0, got {mass}, {inertia}")
+    dtype, device = robot.dtype, robot.device
+    pose = torch.as_tensor(pose, dtype=dtype, device=device)
+    rotation = spec.rotation.to(dtype) @ pose[:3, :3]  # payload axes in body coordinates
+    centre = spec.rotation.to(dtype) @ pose[:3, 3] + spec.translation.to(dtype)
+    i = spec.body
+    m = torch.as_tensor(mass, dtype=dtype, device=device)
+    eye = torch.eye(3, dtype=dtype, device=device)
+    about_origin = (rotation @ torch.diag(torch.as_tensor(inertia, dtype=dtype, device=device)) @ rotation.T
+                    + m * (centre @ centre * eye - torch.outer(centre, centre)))
+    masses, moments, inertias = robot.mass.clone(), robot.first_moment.clone(), robot.inertia_origin.clone()
+    masses[i] += m
+    moments[i] += m * centre
+    inertias[i] += about_origin
+    return dataclasses.replace(robot, mass=masses, first_moment=moments, inertia_origin=inertias,
+                               spatial_inertia=_spatial_inertia(masses, moments, inertias))

@@ -310,11 +310,28 @@ class Reference:
     t: np.ndarray  # [K]
     q: np.ndarray  # [K, 7]
     qd: np.ndarray
-    qdd_dynamics: np.ndarray  # from the plan's torques (planning model)
+    qdd_dynamics: np.ndarray  # from the plan's torques (planning model, with the payloads it planned with)
     qdd_spline: np.ndarray  # second derivative of the interpolant
     tau: np.ndarray  # [K, 7] the plan's torque at that time (zero-order hold)
     segment: np.ndarray  # [K] index of the segment
     waiting: np.ndarray  # [K] bool: between segments (hold the last state)
+
+
+def _planning_payloads(run: RunData, robot: RobotModel) -> list[tuple[float, float, RobotModel]]:
+    """(t_start, t_end, model) of every piece the planner optimised with a held box merged into the arm
+    (``info["pieces"][i]["payload"]``, `sydebo.planner`): its torques carry the box's weight."""
+    from .robot import with_payload
+
+    found = []
+    for segment in run.segments:
+        knot = 0
+        for piece in segment.info.get("pieces", []):
+            spec = piece.get("payload")
+            if spec:
+                model = with_payload(robot, spec["frame"], np.array(spec["pose"]), spec["mass"], spec["inertia"])
+                found.append((float(segment.t[knot]), float(segment.t[knot + piece["N"]]), model))
+            knot += piece["N"]
+    return found
 
 
 def reference(run: RunData, timestep: float, robot: RobotModel) -> Reference:
@@ -344,6 +361,11 @@ def reference(run: RunData, timestep: float, robot: RobotModel) -> Reference:
     if np.any(waiting):
         tau[waiting] = gravity_torques(robot, torch.from_numpy(q[waiting])).numpy()
     qdd_dyn = forward_dynamics(robot, torch.from_numpy(q), torch.from_numpy(qd), torch.from_numpy(tau)).numpy()
+    for start, end, model in _planning_payloads(run, robot):  # carried boxes were part of the planning model
+        inside = np.flatnonzero((t >= start) & (t < end) & ~waiting)
+        if inside.size:
+            qdd_dyn[inside] = forward_dynamics(model, torch.from_numpy(q[inside]), torch.from_numpy(qd[inside]),
+                                               torch.from_numpy(tau[inside])).numpy()
     qdd_dyn[waiting] = qdd[waiting]
     return Reference(t=t, q=q, qd=qd, qdd_dynamics=qdd_dyn, qdd_spline=qdd, tau=tau, segment=segment, waiting=waiting)
 

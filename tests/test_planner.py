@@ -74,28 +74,60 @@ def test_segments_are_continuous(refined):
     assert np.abs(refined.segments[0].q[0]).max() == 0.0  # the robot starts at rest at q = 0
 
 
+def interval_models(segment, robot, pin_model):
+    """Per interval of a joined segment: (our model, Pinocchio model) it was optimised with: the bare arm,
+    or for a carrying piece the arm with its recorded payload merged in (Pinocchio: the payload's inertia
+    added to the TCP link's, built independently of `with_payload`)."""
+    import pinocchio
+
+    from sydebo.robot import with_payload
+
+    models, cache = [], {}
+    for piece in segment.info["pieces"]:
+        spec = piece["payload"]
+        key = None if spec is None else repr(spec)
+        if key not in cache:
+            if spec is None:
+                cache[key] = (robot, pin_model)
+            else:
+                pose = np.array(spec["pose"])
+                ours = with_payload(robot, spec["frame"], pose, spec["mass"], spec["inertia"])
+                loaded = pin_model.copy()
+                frame = loaded.frames[loaded.getFrameId(spec["frame"])]
+                inertia = pinocchio.Inertia(spec["mass"], np.zeros(3), np.diag(spec["inertia"]))
+                loaded.inertias[frame.parentJoint] += (frame.placement * pinocchio.SE3(pose[:3, :3], pose[:3, 3])).act(inertia)
+                cache[key] = (ours, loaded)
+        models += [cache[key]] * piece["N"]
+    return models
+
+
 def check_dynamics_per_knot(plan_, robot, pin_model, pin_data, every: int = 4) -> None:
-    """Knot by knot: our RK4 and an independent Pinocchio-ABA RK4 from each knot reach the next.
+    """Knot by knot: our RK4 and an independent Pinocchio-ABA RK4 from each knot reach the next, each with
+    the model the interval was optimised with (`interval_models`).
 
     A whole segment re-simulated open loop is not a usable check: the free arm amplifies a 1e-9
     perturbation to ~0.2 rad in 4 s (docs/planner.md), so it measures the arm's instability, not the plan.
     """
     import pinocchio
 
-    def pin_rk4(x, u, dt):
+    def pin_rk4(model, x, u, dt):
+        data = model.createData()
+
         def f(x):
-            return np.concatenate([x[7:], pinocchio.aba(pin_model, pin_data, x[:7], x[7:], u)])
+            return np.concatenate([x[7:], pinocchio.aba(model, data, x[:7], x[7:], u)])
         k1 = f(x); k2 = f(x + dt / 2 * k1); k3 = f(x + dt / 2 * k2); k4 = f(x + dt * k3)
         return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     worst_ours = worst_pin = 0.0
     for s in plan_.segments:
         x = np.hstack([s.q, s.qd])
-        ours = rk4_step(robot, torch.from_numpy(x[:-1]), torch.from_numpy(s.tau), torch.from_numpy(s.dt)[:, None]).numpy()
-        worst_ours = max(worst_ours, np.abs(ours - x[1:]).max())
-        k = np.arange(0, s.n_intervals, every)  # every few intervals keeps Pinocchio's Python loop short
-        pin = np.array([pin_rk4(x[i], s.tau[i], s.dt[i]) for i in k])
-        worst_pin = max(worst_pin, np.abs(pin - x[k + 1]).max())
+        models = interval_models(s, robot, pin_model)
+        assert len(models) == s.n_intervals
+        for k in range(s.n_intervals):
+            ours = rk4_step(models[k][0], torch.from_numpy(x[k]), torch.from_numpy(s.tau[k]), float(s.dt[k])).numpy()
+            worst_ours = max(worst_ours, np.abs(ours - x[k + 1]).max())
+            if k % every == 0:  # every few intervals keeps Pinocchio's Python loop short
+                worst_pin = max(worst_pin, np.abs(pin_rk4(models[k][1], x[k], s.tau[k], s.dt[k]) - x[k + 1]).max())
     assert worst_ours <= 1e-8
     assert worst_pin <= 1e-6
 
@@ -366,3 +398,27 @@ def test_real_clutter_eight_solutions(robot):
     verbs = {tuple(a.split()[0] for a in p.actions) for p in plans}  # grasp choices (top/side) vary
     order = {tuple(a.split()[2] for a in p.actions if a.startswith("(grasp")) for p in plans}  # box order varies
     assert len(verbs) > 1 and len(order) > 1
+
+
+def test_carried_boxes_are_in_the_dynamics_and_their_wrench_is_recorded(scene, refined):
+    """Carrying pieces are optimised with the box merged into the arm (its weight is in τ): λ, the
+    gripper's wrench on the box, balances the box's weight while the arm is still (release), and its
+    force is m (a − g) with a from finite differences of the recorded box positions while it moves."""
+    from sydebo.contact import box_for_size
+
+    release = refined.segments[3]
+    assert release.action.startswith("(release") and release.lam.shape == (release.n_intervals, 6)
+    mass = box_for_size({b.name: b.size for b in scene.boxes}["box_1"]).mass
+    weight = np.array([0.0, 0.0, 9.81 * mass])
+    # the optimised "still" arm drifts ~1 mm with accelerations up to ~0.3 m/s^2: λ within 5 % of the weight
+    assert np.abs(release.lam[:, :3] - weight).max() <= 0.05 * weight[2]
+    assert all(p["payload"]["box"] == "box_1" for p in release.info["pieces"])
+    move = refined.segments[2]  # (move-to-free-table iiwa box_1 table_2)
+    assert all((p["payload"] is not None) == (p["mode"] in ("hold", "throw")) for p in move.info["pieces"])
+    position, dt = move.object_poses["box_1"][:, :3], move.dt[0]
+    acceleration = (position[2:] - 2 * position[1:-1] + position[:-2]) / dt**2  # at knots 1..N-1
+    expected = mass * (acceleration + np.array([0.0, 0.0, 9.81]))
+    force = 0.5 * (move.lam[:-1, :3] + move.lam[1:, :3])  # intervals around each knot
+    assert np.abs(force - expected).max() <= 0.1 * weight[2] + 0.1 * np.abs(expected).max()
+    free = refined.segments[0]  # approaching: no contact
+    assert np.all(free.lam == 0.0)

@@ -110,3 +110,30 @@ def test_limits_yaml_errors(tmp_path):
 def test_unknown_frame_names_known_frames(robot):
     with pytest.raises(KeyError, match="no frame 'gripper'.*wsg_tcp"):
         robot.frame("gripper")
+
+
+def test_payload_matches_pinocchio_with_the_same_body_appended(robot, pin_model):
+    """`with_payload` (a box merged into the TCP's link) against Pinocchio's inertia of the link plus the
+    payload placed at the same pose: RNEA at random states to 1e-9."""
+    import pinocchio
+
+    from sydebo.dynamics import rnea
+    from sydebo.robot import with_payload
+
+    rotation = pinocchio.rpy.rpyToMatrix(0.1, -0.2, 0.3)
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rotation, [0.01, -0.02, 0.04]
+    loaded = with_payload(robot, "wsg_tcp", pose, 0.1, (3.6e-4, 6.15e-5, 3.6e-4))
+    model = pin_model.copy()
+    frame = model.frames[model.getFrameId("wsg_tcp")]
+    payload = pinocchio.Inertia(0.1, np.zeros(3), np.diag([3.6e-4, 6.15e-5, 3.6e-4]))
+    model.inertias[frame.parentJoint] += (frame.placement * pinocchio.SE3(rotation, pose[:3, 3])).act(payload)
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q, v, a = rng.normal(size=(3, 7))
+        ours = rnea(loaded, torch.tensor(q), torch.tensor(v), torch.tensor(a)).numpy()
+        np.testing.assert_allclose(ours, pinocchio.rnea(model, data, q, v, a), atol=1e-9, rtol=1e-9)
+    assert float(loaded.mass.sum() - robot.mass.sum()) == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="3 principal inertias"):
+        with_payload(robot, "wsg_tcp", pose, 0.1, (1.0, 1.0))
