@@ -1,16 +1,21 @@
 """Throughput of sydebo's batched dynamics against Pinocchio, measured in one run on one machine.
 
-    python benchmarks/bench_dynamics.py [--batches 1 64 1024 8192] [--alternatives] [--device cpu]
+    python benchmarks/bench_dynamics.py [--batches 1 64 1024 8192] [--rounds 3] [--threads 1]
+                                        [--alternatives] [--device cpu]
 
 For each batch size B it times, per state: ``forward_dynamics`` against ``pinocchio.aba`` called
 in a Python loop, and ``rk4_jacobians`` (exact, and ``stages="first"``) against the Pinocchio RK4
 chain -- ``computeABADerivatives`` at the four RK4 stages composed with numpy, per state, in a
-Python loop. Ratios > 1 mean sydebo has the higher throughput.
+Python loop. Ratios > 1 mean sydebo has the higher throughput. On a shared machine the load
+changes from second to second, so each round times Pinocchio and then sydebo, and the table
+gives medians over the rounds (ratios of medians), with the range of the forward-dynamics times.
 
 Pinocchio's speed depends on its release: the oracle pinned for the tests (4.0.0) is slower than
 4.1.0, whose per-call times measured on this project's 2-core machine are the targets' anchor
-(aba 2.2 us, computeABADerivatives 4.7 us). The "vs 4.1 anchor" columns rescale the measured
-Pinocchio times to those anchors, so a run against 4.0.0 still shows the ratio the targets mean.
+(aba 2.2 us, 2.3x faster than 4.0.0's; computeABADerivatives 4.7 us). The "vs 4.1" columns rescale
+the Pinocchio times measured in the same run to 4.1.0 (aba: divided by 2.3, so that the ratio
+follows the machine's load as both codes do; the chain: 4.0.0's derivative time replaced by the
+anchor's), so a run against 4.0.0 still shows the ratio the targets mean.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from sydebo import dynamics
 from sydebo.robot import load_robot
 
 ANCHOR_ABA_US = 2.2
+ABA_4_0_OVER_4_1 = 2.3  # pinocchio 4.0.0's aba time over 4.1.0's on this machine (5.1 us / 2.2 us)
 ANCHOR_ABA_DERIVATIVES_US = 4.7
 
 
@@ -68,9 +74,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 8192])
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (Pinocchio, then sydebo)")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--alternatives", action="store_true", help="also time autograd and finite differences")
     parser.add_argument("--pin-states", type=int, default=2000, help="states in the Pinocchio loops")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
 
     robot = load_robot(device=args.device)
     model = pinocchio.buildModelFromUrdf(robot.urdf_path)
@@ -83,50 +92,68 @@ def main() -> None:
     qs = generator.uniform(-q_max, q_max, (states, n))
     vs = generator.normal(0, 1, (states, n))
     ts = generator.normal(0, 10, (states, n))
-    t0 = time.perf_counter()
-    for k in range(states):
-        pinocchio.aba(model, data, qs[k], vs[k], ts[k])
-    pin_aba = (time.perf_counter() - t0) / states
-    t0 = time.perf_counter()
-    for k in range(states):
-        pinocchio.computeABADerivatives(model, data, qs[k], vs[k], ts[k])
-    pin_derivatives = (time.perf_counter() - t0) / states
     chain_states = max(states // 4, 100)
     xs = np.concatenate([qs, vs], 1)
-    t0 = time.perf_counter()
-    for k in range(chain_states):
-        pinocchio_rk4_chain(model, data, xs[k], ts[k], dt)
-    pin_chain = (time.perf_counter() - t0) / chain_states
-    # Rescale to the 4.1.0 anchors: same Python overhead, faster C++ calls.
-    anchor_aba = ANCHOR_ABA_US * 1e-6
-    anchor_chain = pin_chain - 4 * (pin_derivatives - ANCHOR_ABA_DERIVATIVES_US * 1e-6)
 
-    print(f"pinocchio {pinocchio.__version__}: aba {pin_aba * 1e6:.2f} us, computeABADerivatives "
-          f"{pin_derivatives * 1e6:.2f} us, RK4 Jacobian chain {pin_chain * 1e6:.1f} us per state "
-          f"(4.1.0 anchor: aba {ANCHOR_ABA_US} us, chain {anchor_chain * 1e6:.1f} us)")
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, float64\n")
-    header = (f"{'B':>6} | {'fwd dyn us/state':>16} {'vs pin':>7} {'vs 4.1':>7} | {'rk4 jac us/state':>16} "
-              f"{'vs pin':>7} {'vs 4.1':>7} | {'first-stage us':>14} {'vs pin':>7} {'vs 4.1':>7}")
-    print(header)
-    print("-" * len(header))
+    def per_state(loop, count):
+        t0 = time.perf_counter()
+        for k in range(count):
+            loop(k)
+        return (time.perf_counter() - t0) / count
+
+    def time_pinocchio():
+        return (per_state(lambda k: pinocchio.aba(model, data, qs[k], vs[k], ts[k]), states),
+                per_state(lambda k: pinocchio.computeABADerivatives(model, data, qs[k], vs[k], ts[k]), states),
+                per_state(lambda k: pinocchio_rk4_chain(model, data, xs[k], ts[k], dt), chain_states))
+
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
+    inputs = {}
     for batch in args.batches:
         gen = torch.Generator().manual_seed(batch)
         q = ((2 * torch.rand(batch, n, generator=gen, dtype=torch.float64) - 1) * robot.planning_limits.q_max.cpu()).to(args.device)
         qd = torch.randn(batch, n, generator=gen, dtype=torch.float64).to(args.device)
         tau = (10 * torch.randn(batch, n, generator=gen, dtype=torch.float64)).to(args.device)
-        x = torch.cat([q, qd], -1)
+        inputs[batch] = (q, qd, tau, torch.cat([q, qd], -1))
+
+    def time_sydebo(batch):
+        q, qd, tau, x = inputs[batch]
         repeats = 20 if batch <= 64 else 5
 
         def timed(fn):
             return best_time(lambda: (fn(), sync()), repeats) / batch
 
-        fwd = timed(lambda: dynamics.forward_dynamics(robot, q, qd, tau))
-        jac = timed(lambda: dynamics.rk4_jacobians(robot, x, tau, dt))
-        first = timed(lambda: dynamics.rk4_jacobians(robot, x, tau, dt, stages="first"))
-        print(f"{batch:>6} | {fwd * 1e6:>16.2f} {pin_aba / fwd:>7.2f} {anchor_aba / fwd:>7.2f} | {jac * 1e6:>16.2f} "
-              f"{pin_chain / jac:>7.2f} {anchor_chain / jac:>7.2f} | {first * 1e6:>14.2f} {pin_chain / first:>7.2f} "
-              f"{anchor_chain / first:>7.2f}")
+        return (timed(lambda: dynamics.forward_dynamics(robot, q, qd, tau)),
+                timed(lambda: dynamics.rk4_jacobians(robot, x, tau, dt)),
+                timed(lambda: dynamics.rk4_jacobians(robot, x, tau, dt, stages="first")))
+
+    pin_rounds, ours_rounds = [], {batch: [] for batch in args.batches}
+    for _ in range(args.rounds):
+        pin_rounds.append(time_pinocchio())
+        for batch in args.batches:
+            ours_rounds[batch].append(time_sydebo(batch))
+    pin_aba, pin_derivatives, pin_chain = (statistics.median(r[j] for r in pin_rounds) for j in range(3))
+    # Rescale to 4.1.0: aba proportionally (the target is pin 4.0.0's time / 2.3 in the same run);
+    # the chain keeps its Python overhead with 4.1.0's faster derivative calls.
+    anchor_aba = pin_aba / ABA_4_0_OVER_4_1
+    anchor_chain = pin_chain - 4 * (pin_derivatives - ANCHOR_ABA_DERIVATIVES_US * 1e-6)
+
+    print(f"pinocchio {pinocchio.__version__}: aba {pin_aba * 1e6:.2f} us "
+          f"[{min(r[0] for r in pin_rounds) * 1e6:.2f}-{max(r[0] for r in pin_rounds) * 1e6:.2f}], "
+          f"computeABADerivatives {pin_derivatives * 1e6:.2f} us, RK4 Jacobian chain {pin_chain * 1e6:.1f} us "
+          f"per state (4.1.0: aba {anchor_aba * 1e6:.2f} us, anchored at {ANCHOR_ABA_US} us unloaded; "
+          f"chain {anchor_chain * 1e6:.1f} us)")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, float64, "
+          f"medians of {args.rounds} interleaved rounds\n")
+    header = (f"{'B':>6} | {'fwd dyn us/state':>16} {'range':>11} {'vs pin':>7} {'vs 4.1':>7} | "
+              f"{'rk4 jac us/state':>16} {'vs pin':>7} {'vs 4.1':>7} | {'first-stage us':>14} {'vs pin':>7} {'vs 4.1':>7}")
+    print(header)
+    print("-" * len(header))
+    for batch in args.batches:
+        fwd, jac, first = (statistics.median(r[j] for r in ours_rounds[batch]) for j in range(3))
+        low, high = min(r[0] for r in ours_rounds[batch]), max(r[0] for r in ours_rounds[batch])
+        print(f"{batch:>6} | {fwd * 1e6:>16.2f} {f'{low * 1e6:.2f}-{high * 1e6:.2f}':>11} {pin_aba / fwd:>7.2f} "
+              f"{anchor_aba / fwd:>7.2f} | {jac * 1e6:>16.2f} {pin_chain / jac:>7.2f} "
+              f"{anchor_chain / jac:>7.2f} | {first * 1e6:>14.2f} {pin_chain / first:>7.2f} {anchor_chain / first:>7.2f}")
 
     if args.alternatives:
         print("\nAlternative derivative methods for rk4_jacobians, B = 64 knots:")

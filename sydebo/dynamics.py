@@ -9,9 +9,11 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 
 * ``rnea`` -- recursive Newton-Euler inverse dynamics;
 * ``mass_matrix`` -- composite rigid-body algorithm;
-* ``forward_dynamics`` -- ``qdd = M^-1 (tau - b)`` by a Cholesky factorisation: LAPACK's for small
-  batches, written as vector operations over the batch for large ones (where LAPACK's per-matrix
-  calls cost more than the whole vectorised solve at n = 7);
+* ``forward_dynamics`` -- the articulated-body algorithm, in place on reused buffers, when no
+  autograd graph is recorded; otherwise (and inside the derivatives, which need the factor)
+  ``qdd = M^-1 (tau - b)`` by CRBA and a Cholesky factorisation: LAPACK's for small batches,
+  written as vector operations over the batch for large ones (where LAPACK's per-matrix calls
+  cost more than the whole vectorised solve at n = 7);
 * ``forward_dynamics_derivatives`` -- analytic partial derivatives: RNEA differentiated in forward
   mode along all 2n directions of (q, qd) at once (the tangent recursion of Carpentier & Mansard,
   "Analytical derivatives of rigid body dynamics algorithms", RSS 2018, in body coordinates), then
@@ -22,19 +24,23 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 * ``euler_step`` / ``euler_jacobians`` -- semi-implicit Euler (``qd' = qd + dt qdd``,
   ``q' = q + dt qd'``), Crocoddyl's Euler scheme.
 
-The derivative method was chosen by measurement (docs/dynamics.md; B = 64 knots, 2-core CPU): exact
-analytic RK4 Jacobians 208 us per knot, central differences folded into the batch 400 us,
-``vmap(jacrev(rk4_step))`` 1838 us, ``vmap(jacfwd(rk4_step))`` 3066 us; the analytic ones are also
-exact to round-off. Every function here is differentiable by autograd and ``torch.func`` (no
-in-place updates of autograd inputs).
+The derivative method was chosen by measurement (docs/dynamics.md; B = 64 knots, 2-core CPU, one
+thread): exact analytic RK4 Jacobians 182 us per knot, central differences folded into the batch
+222 us, ``vmap(jacrev(rk4_step))`` 2210 us, ``vmap(jacfwd(rk4_step))`` 3469 us; the analytic ones
+are also exact to round-off. Every function here is differentiable by autograd and ``torch.func``
+(no in-place updates of autograd inputs; the in-place ABA runs only where nothing is recorded).
 """
 
 from __future__ import annotations
 
+import threading
+
 import torch
+from torch.autograd import forward_ad
 
 from .robot import RobotModel
-from .spatial import constants, cross_force, joint_force_transform, joint_transform, rotate_parameters_z
+from .spatial import (ABAConstants, aba_constants, constants, cross_force, joint_force_transform, joint_transform,
+                      rotate_parameters_z)
 
 
 class DynamicsInputError(ValueError):
@@ -268,11 +274,204 @@ def _forward_dynamics(k, q, qd, tau):
 
 
 def forward_dynamics(robot: RobotModel, q, qd, tau) -> torch.Tensor:
-    """qdd = M(q)^-1 (tau - b(q, qd)), [..., n] -> [..., n]."""
-    batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
-    k = constants(robot)
-    qdd = _in_chunks(lambda *c: _forward_dynamics(k, *c)[0], FORWARD_CHUNK, q, qd, tau)
-    return _rows(qdd, batch, robot.nq)
+    """qdd = M(q)^-1 (tau - b(q, qd)), [..., n] -> [..., n].
+
+    Without an autograd graph to record: the articulated-body algorithm on reused buffers
+    (``_aba``); with one (inputs that require grad, torch.func transforms): CRBA + Cholesky.
+    """
+    checked = [check_vector(robot, name, value, robot.nq) for name, value in (("q", q), ("qd", qd), ("tau", tau))]
+    if _records_graph(*checked):
+        batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
+        k = constants(robot)
+        qdd = _in_chunks(lambda *c: _forward_dynamics(k, *c)[0], FORWARD_CHUNK, q, qd, tau)
+        return _rows(qdd, batch, robot.nq)
+    n = robot.nq
+    batch = torch.broadcast_shapes(*(v.shape[:-1] for v in checked))
+    flat = [v.expand(*batch, n).reshape(-1, n) for v in checked]
+    qdd = torch.empty(flat[0].shape, dtype=robot.dtype, device=robot.device)
+    _aba_columns(aba_constants(robot), *(v.T for v in flat), out=qdd.T)
+    return qdd.reshape(*batch, n)
+
+
+# --------------------------------------------------------------------------------------------------
+# Forward dynamics without an autograd graph: the articulated-body algorithm on reused buffers
+#
+# Every operation writes into a buffer that the previous call already used (``out=``, in place),
+# so nothing is allocated: fresh allocations of this size cost page faults (about 7000 per call of
+# the eager CRBA at B = 8192 in the runs where it took 3.5 instead of 2.3 us/state) and cache
+# misses. Every view of a buffer is made once, since the ~250 operations per slice make the
+# Python and dispatch overhead count. Measured on the 2-core CPU, B = 8192, one thread, CPU time,
+# interleaved: 1.1-1.2 us/state in slices of 1024-4096 states (1.6 at 512), CRBA + Cholesky
+# 2.3-3.9 us in the same runs.
+ABA_CHUNK = 2048
+_ABA_WORKSPACES_KEPT = 4  # buffer sets per thread, one per (robot, slice size, dtype, device)
+
+
+def _records_graph(*tensors: torch.Tensor) -> bool:
+    """Whether autograd, forward-mode AD or a torch.func transform would record operations on these."""
+    for t in tensors:
+        if type(t) is not torch.Tensor or torch._C._functorch.is_functorch_wrapped_tensor(t):
+            return True
+        if (t.requires_grad and torch.is_grad_enabled()) or forward_ad.unpack_dual(t).tangent is not None:
+            return True
+    return False
+
+
+class _ABAWorkspace:
+    """The ABA's buffers for M states, in the rotation-first layout of ``spatial.ABAConstants``, and
+    the views of them that ``_aba`` uses (rows of per-joint tensors are per-joint lists)."""
+
+    def __init__(self, k: ABAConstants, states: int, dtype: torch.dtype, device: torch.device):
+        n = len(k.parents)
+        with torch.inference_mode(False):  # normal tensors: usable in and out of inference mode
+
+            def new(*shape):
+                return torch.zeros(*shape, dtype=dtype, device=device)
+
+            self.q, self.qd, self.tau, self.qdd = new(n, states), new(n, states), new(n, states), new(n, states)
+            trig = new(n, 5, states)  # per joint [1, cos 2q, sin 2q, cos q, sin q]
+            trig[:, 0] = 1.0
+            self.trig = list(trig)
+            self.all_cos2, self.all_sin2, self.all_cos, self.all_sin = trig[:, 1], trig[:, 2], trig[:, 3], trig[:, 4]
+            self.cos2, self.sin2, self.cos, self.sin = (list(t) for t in (trig[:, 1], trig[:, 2], trig[:, 3], trig[:, 4]))
+            self.qd_rows, self.tau_rows, self.qdd_rows = list(self.qd), list(self.tau), list(self.qdd)
+            self.velocity = [new(6, states) for _ in range(n)]
+            self.acceleration = [new(6, states) for _ in range(n)]
+            self.bias_acceleration = [new(4, states) for _ in range(n)]  # c = v x S qd (rows 0-3)
+            self.force = [new(6, states) for _ in range(n)]  # p, then the articulated bias force pA
+            self.w = [new(6, states) for _ in range(n)]  # U / D
+            self.u_over_d = [new(states) for _ in range(n)]
+            self.inertia = [new(21, states) if k.has_children[i] else None for i in range(n)]  # IA
+            self.pairs = new(8, states)  # [P m; P_s m]
+            self.products = new(30, states)
+            self.weighted = new(26, states)  # [1; Ia, pair coordinates times cos; pair coordinates times sin]
+            self.weighted[0] = 1.0
+            self.gathered = new(6, 4, states)
+            self.moved = new(14, states)  # [cos pa_pairs; sin pa_pairs; pa]
+            self.inv_d, self.u, self.dot = new(states), new(states), new(states)
+        self.pairs_c, self.pairs_s = self.pairs[:4], self.pairs[4:]
+        self.left, self.right = self.products[:15], self.products[15:]
+        self.projected = self.weighted[1:16]  # Ia in rest coordinates, then scaled in place
+        self.cos2_rows, self.cos_rows = self.weighted[6:12], self.weighted[12:16]
+        self.sin2_rows, self.sin_rows = self.weighted[16:22], self.weighted[22:26]
+        self.gathered_rows = self.gathered.view(24, states)
+        self.moved_c, self.moved_s, self.pa, self.pa_pairs = self.moved[:4], self.moved[4:8], self.moved[8:], self.moved[8:12]
+        self.v_pairs, self.v_z, self.v_axis = ([v[:4] for v in self.velocity], [v[4:] for v in self.velocity],
+                                               [v[4] for v in self.velocity])
+        self.a_pairs, self.a_z, self.a_axis = ([a[:4] for a in self.acceleration], [a[4:] for a in self.acceleration],
+                                               [a[4] for a in self.acceleration])
+        self.force_axis = [f[4] for f in self.force]
+        self.u_column = [None if m is None else m[:6] for m in self.inertia]
+        self.d = [None if m is None else m[4] for m in self.inertia]
+        self.rest = [None if m is None else m[6:] for m in self.inertia]
+
+
+_workspaces = threading.local()
+
+
+def _workspace(k: ABAConstants, states: int, dtype: torch.dtype, device: torch.device) -> _ABAWorkspace:
+    """This thread's buffers for the given slice size (the few most recently used are kept)."""
+    cache = getattr(_workspaces, "cache", None)
+    if cache is None:
+        cache = _workspaces.cache = {}
+    key = (k.parents, states, dtype, device)
+    w = cache.pop(key, None)
+    if w is None:
+        w = _ABAWorkspace(k, states, dtype, device)
+        while len(cache) >= _ABA_WORKSPACES_KEPT:
+            cache.pop(next(iter(cache)))
+    cache[key] = w  # most recent last
+    return w
+
+
+def _aba_columns(k: ABAConstants, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, out: torch.Tensor) -> None:
+    """out = qdd [n, B] for batch-last [n, B] inputs of any strides, by ``_aba`` on even slices of
+    at most ABA_CHUNK states (at most two slice sizes, so at most two buffer sets)."""
+    batch = q.shape[1]
+    pieces = max(1, -(-batch // ABA_CHUNK))
+    bounds = [batch * j // pieces for j in range(pieces + 1)]
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        w = _workspace(k, stop - start, q.dtype, q.device)
+        w.q.copy_(q[:, start:stop])
+        w.qd.copy_(qd[:, start:stop])
+        w.tau.copy_(tau[:, start:stop])
+        _aba(k, w)
+        out[:, start:stop].copy_(w.qdd)
+
+
+def _aba(k: ABAConstants, w: _ABAWorkspace) -> None:
+    """Articulated-body algorithm (Featherstone 2008, Table 7.1): w.qdd from w.q, w.qd, w.tau.
+
+    Base to tips: v_i = X_i v_p + S qd_i, c_i = v_i x S qd_i, p_i = v_i x* I_i v_i. Tips to base:
+    U = IA S, D = S^T U, u = tau_i - S^T pA, Ia = IA - U U^T / D, pa = pA + Ia c + U u / D, then
+    IA_p += X^T Ia X and pA_p += X^T pa (IA = I_i and pA = p_i before the children's terms). Base
+    to tips: a' = X_i a_p + c_i (a = -g below the roots), qdd_i = u / D - (U / D)^T a',
+    a_i = a' + S qdd_i. Vectors in the rotation-first layout, S = e_4.
+    """
+    torch.cos(w.q, out=w.all_cos)
+    torch.sin(w.q, out=w.all_sin)
+    torch.mul(w.all_cos, w.all_cos, out=w.all_cos2).addcmul_(w.all_sin, w.all_sin, value=-1)
+    torch.mul(w.all_cos, w.all_sin, out=w.all_sin2).mul_(2)
+    for i, parent in enumerate(k.parents):
+        v = w.velocity[i]
+        if parent < 0:  # v = S qd, so c = v x S qd = 0 (and never read)
+            v.zero_()
+            w.v_axis[i].copy_(w.qd_rows[i])
+        else:
+            torch.mm(k.motion_pairs[i], w.velocity[parent], out=w.pairs)
+            torch.mm(k.motion_z[i], w.velocity[parent], out=w.v_z[i])
+            torch.mul(w.pairs_c, w.cos[i], out=w.v_pairs[i]).addcmul_(w.pairs_s, w.sin[i])
+            w.v_axis[i].add_(w.qd_rows[i])
+            torch.mm(k.velocity_cross, v, out=w.bias_acceleration[i]).mul_(w.qd_rows[i])
+        torch.index_select(v, 0, k.bias_index, out=w.products)
+        torch.mm(k.bias[i], w.left.mul_(w.right), out=w.force[i])
+    for i in reversed(range(len(k.parents))):
+        parent = k.parents[i]
+        torch.sub(w.tau_rows[i], w.force_axis[i], out=w.u)
+        if not k.has_children[i]:  # IA = I_i: U / D, 1 / D and Ia are constants
+            u_over_d = k.leaf_w[i]
+            w.w[i].copy_(u_over_d)
+            torch.mul(w.u, k.leaf_inv_d[i], out=w.u_over_d[i])
+            if parent < 0:
+                continue
+            torch.mm(k.leaf_columns[i], w.bias_acceleration[i], out=w.pa)
+        else:
+            u_over_d = torch.mul(w.u_column[i], torch.reciprocal(w.d[i], out=w.inv_d), out=w.w[i])
+            torch.mul(w.u, w.inv_d, out=w.u_over_d[i])
+            if parent < 0:
+                continue
+            torch.index_select(w.u_column[i], 0, k.outer_left, out=w.left)
+            torch.index_select(u_over_d, 0, k.outer_right, out=w.right)
+            torch.addmm(w.rest[i], k.outer, w.left.mul_(w.right), out=w.projected)
+            torch.mm(k.columns, w.projected, out=w.gathered_rows)
+            torch.sum(w.gathered.mul_(w.bias_acceleration[i]), 1, out=w.pa)  # Ia c
+        w.pa.add_(w.force[i]).addcmul_(u_over_d, w.u)
+        torch.mul(w.pa_pairs, w.cos[i], out=w.moved_c)
+        torch.mul(w.pa_pairs, w.sin[i], out=w.moved_s)
+        w.force[parent].addmm_(k.force[i], w.moved)
+        if not k.has_children[i]:
+            transported, weights = k.leaf_transport[i], w.trig[i]
+        else:
+            torch.mul(w.cos2_rows, w.sin2[i], out=w.sin2_rows)
+            torch.mul(w.cos_rows, w.sin[i], out=w.sin_rows)
+            w.cos2_rows.mul_(w.cos2[i])
+            w.cos_rows.mul_(w.cos[i])
+            transported, weights = k.transport[i], w.weighted
+        if k.first_child[i]:
+            torch.mm(transported, weights, out=w.inertia[parent])
+        else:
+            w.inertia[parent].addmm_(transported, weights)
+    for i, parent in enumerate(k.parents):
+        a = w.acceleration[i]
+        if parent < 0:
+            torch.mul(k.gravity_pairs[i][:4], w.cos[i], out=w.a_pairs[i]).addcmul_(k.gravity_pairs[i][4:], w.sin[i])
+            w.a_z[i].copy_(k.gravity_z[i])
+        else:
+            torch.mm(k.motion_pairs[i], w.acceleration[parent], out=w.pairs)
+            torch.mm(k.motion_z[i], w.acceleration[parent], out=w.a_z[i])
+            torch.addcmul(w.bias_acceleration[i], w.pairs_c, w.cos[i], out=w.a_pairs[i]).addcmul_(w.pairs_s, w.sin[i])
+        torch.sub(w.u_over_d[i], torch.linalg.vecdot(w.w[i], a, dim=0, out=w.dot), out=w.qdd_rows[i])
+        w.a_axis[i].add_(w.qdd_rows[i])
 
 
 def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
@@ -383,11 +582,17 @@ def _state_and_control(robot: RobotModel, x, u, dt):
     return batch, x, u, dt.expand(batch).reshape(-1)
 
 
-def _state_derivative(k, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """xdot = (qd, qdd), [2n, M]."""
+def _state_derivative(robot: RobotModel, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """xdot = (qd, qdd), [2n, M] (the forward-dynamics method chosen as in ``forward_dynamics``)."""
     n = u.shape[0]
-    qdd = _in_chunks(lambda q, qd, tau: _forward_dynamics(k, q, qd, tau)[0], FORWARD_CHUNK, x[:n], x[n:], u)
-    return torch.cat((x[n:], qdd))
+    if _records_graph(x, u):
+        k = constants(robot)
+        qdd = _in_chunks(lambda q, qd, tau: _forward_dynamics(k, q, qd, tau)[0], FORWARD_CHUNK, x[:n], x[n:], u)
+        return torch.cat((x[n:], qdd))
+    xdot = torch.empty_like(x)
+    xdot[:n] = x[n:]
+    _aba_columns(aba_constants(robot), x[:n], x[n:], u, out=xdot[n:])
+    return xdot
 
 
 def _stage_jacobian(k, x: torch.Tensor, u: torch.Tensor):
@@ -416,11 +621,10 @@ STACKED_STAGES_MAX_BATCH = 2048  # states; above it one call per stage is faster
 def rk4_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
     """One explicit RK4 step with zero-order-hold u: [..., 2n], [..., n], dt -> [..., 2n]."""
     batch, x, u, dt = _state_and_control(robot, x, u, dt)
-    k = constants(robot)
-    k1 = _state_derivative(k, x, u)
-    k2 = _state_derivative(k, x + 0.5 * dt * k1, u)
-    k3 = _state_derivative(k, x + 0.5 * dt * k2, u)
-    k4 = _state_derivative(k, x + dt * k3, u)
+    k1 = _state_derivative(robot, x, u)
+    k2 = _state_derivative(robot, x + 0.5 * dt * k1, u)
+    k3 = _state_derivative(robot, x + 0.5 * dt * k2, u)
+    k4 = _state_derivative(robot, x + dt * k3, u)
     return _rows(x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), batch, robot.nx)
 
 
@@ -451,9 +655,9 @@ def rk4_jacobians(robot: RobotModel, x, u, dt, stages: str = "exact") -> tuple[t
     else:
         # The stage states need only forward dynamics; their derivatives are then evaluated in one
         # call over 4M states while M is small enough for per-call overhead to dominate.
-        k1 = _state_derivative(k, x, u)
-        k2 = _state_derivative(k, x + 0.5 * dt * k1, u)
-        k3 = _state_derivative(k, x + 0.5 * dt * k2, u)
+        k1 = _state_derivative(robot, x, u)
+        k2 = _state_derivative(robot, x + 0.5 * dt * k1, u)
+        k3 = _state_derivative(robot, x + 0.5 * dt * k2, u)
         states = (x, x + 0.5 * dt * k1, x + 0.5 * dt * k2, x + dt * k3)
         if x.shape[1] <= STACKED_STAGES_MAX_BATCH:
             bottom1, bottom2, bottom3, bottom4 = _stage_jacobian(k, torch.cat(states, 1), u.repeat(1, 4))[1].chunk(4)
@@ -471,7 +675,7 @@ def euler_step(robot: RobotModel, x, u, dt) -> torch.Tensor:
     """Semi-implicit Euler: qd' = qd + dt qdd(x, u), q' = q + dt qd'."""
     batch, x, u, dt = _state_and_control(robot, x, u, dt)
     n = robot.nq
-    qd_next = x[n:] + dt * _state_derivative(constants(robot), x, u)[n:]
+    qd_next = x[n:] + dt * _state_derivative(robot, x, u)[n:]
     return _rows(torch.cat((x[:n] + dt * qd_next, qd_next)), batch, robot.nx)
 
 

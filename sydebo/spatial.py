@@ -226,6 +226,199 @@ def constants(robot: RobotModel) -> Constants:
     return result
 
 
+# --------------------------------------------------------------------------------------------------
+# Articulated-body algorithm: constants in the rotation-first layout
+#
+# The ABA (``dynamics._aba``) reorders each spatial vector as (w_x, w_y, v_x, v_y, w_z, v_z): the
+# rows that a joint rotation mixes come first, as the (x, y) pairs 0-1 and 2-3, so that
+# X(q) m = cos q * P m + sin q * P_s m on rows 0-3 and P_z m on rows 4-5 without selecting rows;
+# the joint axis is S = e_4.
+ROTATION_FIRST = (0, 1, 3, 4, 2, 5)  # standard (angular, linear) index of each reordered row
+_PAIRS, _Z = [0, 1, 2, 3], [4, 5]
+_REST = (0, 1, 2, 3, 5)  # the rows of an articulated inertia that survive the projection along S
+
+
+def _rest_coordinates(m: torch.Tensor) -> torch.Tensor:
+    """15 rotation-adapted coordinates of a symmetric 6x6 m (reordered) on the rows/columns _REST.
+
+    With A = rows 0-1 and B = rows 2-3, a 2x2 block m_XY turned about z, Rz m_XY Rz^T, keeps its
+    trace and antisymmetric part and turns its traceless symmetric part (h, b) by 2q; a column
+    (m_X5) turns by q. Coordinates: the invariants (trace/2 of AA, BB, AB; antisymmetric part of AB;
+    m_55), the x's then the y's of the 2q pairs (h, b) of AA, BB, AB, the x's then the y's of the
+    q pairs m_A5, m_B5. Every pair turns as (x, y) -> (c x - s y, s x + c y).
+    """
+    return torch.stack((
+        (m[0, 0] + m[1, 1]) / 2, (m[2, 2] + m[3, 3]) / 2, (m[0, 2] + m[1, 3]) / 2, (m[0, 3] - m[1, 2]) / 2, m[5, 5],
+        (m[0, 0] - m[1, 1]) / 2, (m[2, 2] - m[3, 3]) / 2, (m[0, 2] - m[1, 3]) / 2,
+        m[0, 1], m[2, 3], (m[0, 3] + m[1, 2]) / 2,
+        m[0, 5], m[2, 5], m[1, 5], m[3, 5]))
+
+
+def _rest_matrix(r: torch.Tensor) -> torch.Tensor:
+    """Inverse of ``_rest_coordinates``: the symmetric 6x6 with row and column 4 zero."""
+    m_aa, m_bb, m_ab, a_ab, zz, h_aa, h_bb, h_ab, b_aa, b_bb, b_ab, x_a, x_b, y_a, y_b = r
+    m = torch.zeros(6, 6, dtype=r.dtype)
+    m[0, 0], m[1, 1], m[0, 1] = m_aa + h_aa, m_aa - h_aa, b_aa
+    m[2, 2], m[3, 3], m[2, 3] = m_bb + h_bb, m_bb - h_bb, b_bb
+    m[0, 2], m[1, 3], m[0, 3], m[1, 2] = m_ab + h_ab, m_ab - h_ab, b_ab + a_ab, b_ab - a_ab
+    m[5, 5], m[0, 5], m[2, 5], m[1, 5], m[3, 5] = zz, x_a, x_b, y_a, y_b
+    return torch.triu(m) + torch.triu(m, 1).T
+
+
+def _articulated(m: torch.Tensor) -> torch.Tensor:
+    """The ABA's 21 rows of an articulated inertia IA: U = IA S (6 rows), then ``_rest_coordinates``."""
+    return torch.cat((m[:, 4], _rest_coordinates(m)))
+
+
+def _linear_map(function, size: int) -> torch.Tensor:
+    """The matrix of a linear function on R^size (float64), column by column."""
+    return torch.stack([function(e) for e in torch.eye(size, dtype=torch.float64)], 1)
+
+
+def _force_cross(v: torch.Tensor) -> torch.Tensor:
+    """6x6 matrix of v x* (forces) for a reordered motion vector v."""
+    w, u = v[[0, 1, 4]], v[[2, 3, 5]]
+    standard = torch.zeros(6, 6, dtype=v.dtype)
+    standard[:3, :3], standard[:3, 3:], standard[3:, 3:] = skew(w), skew(u), skew(w)
+    order = list(ROTATION_FIRST)
+    return standard[order][:, order]
+
+
+@dataclasses.dataclass(frozen=True)
+class ABAConstants:
+    """Constants of ``dynamics._aba`` (rotation-first layout), n bodies, per-body tuples.
+
+    Motion transform parent -> i: X m = cos * (P m) + sin * (P_s m) on the pairs, P_z m on rows 4-5,
+    ``motion_pairs[i]`` = [P; P_s] ([8, 6]) and ``motion_z[i]`` = P_z. Force transform i -> parent:
+    X^T f = ``force[i]`` @ [cos f_pairs; sin f_pairs; f] ([6, 14]). Articulated inertia i -> parent:
+    X^T Ia X = ``transport[i]`` @ [1; Ia's rest coordinates with the 2q pairs times cos 2q and the
+    q pairs times cos q; the 2q pairs times sin 2q; the q pairs times sin q] ([21, 26]); column 0
+    adds the parent's rigid-body inertia, for the child processed first (``first_child``), and is
+    zero for the others.
+    """
+
+    parents: tuple[int, ...]
+    has_children: tuple[bool, ...]
+    first_child: tuple[bool, ...]  # the highest-numbered child of its parent (the tip-to-base pass meets it first)
+    motion_pairs: tuple[torch.Tensor, ...]  # [8, 6]
+    motion_z: tuple[torch.Tensor, ...]  # [2, 6]
+    force: tuple[torch.Tensor, ...]  # [6, 14]
+    transport: tuple[torch.Tensor, ...]  # [21, 26]
+    bias: tuple[torch.Tensor, ...]  # [6, 15]: v x* I v from the products v[bias_index[:15]] * v[bias_index[15:]]
+    bias_index: torch.Tensor  # [30] long
+    outer_left: torch.Tensor  # [15] long, with ``outer_right``: the pairs (a, b) of _REST with a <= b,
+    outer_right: torch.Tensor  # for the products U_a (U / D)_b of U U^T / D
+    outer: torch.Tensor  # [15, 15]: minus the rest coordinates of U U^T / D from those products
+    columns: torch.Tensor  # [24, 15]: rest coordinates -> Ia[a, b], a < 6, b < 4 (the rows of v x S)
+    velocity_cross: torch.Tensor  # [4, 6]: rows 0-3 of v x S (the others are zero)
+    gravity_pairs: tuple[torch.Tensor, ...]  # [8, 1]: [P; P_s] applied to the base acceleration -g (used by roots)
+    gravity_z: tuple[torch.Tensor, ...]  # [2, 1]
+    # A body without children has the constant articulated inertia I_i; for those (else None):
+    leaf_w: tuple[torch.Tensor | None, ...]  # [6, 1] U / D
+    leaf_inv_d: tuple[torch.Tensor | None, ...]  # [1] 1 / D
+    leaf_columns: tuple[torch.Tensor | None, ...]  # [6, 4] Ia[:, :4]
+    leaf_transport: tuple[torch.Tensor | None, ...]  # [21, 5] X^T Ia X from [1; cos 2q; sin 2q; cos q; sin q]
+
+
+_ABA_CACHE: dict[int, tuple[RobotModel, ABAConstants]] = {}
+
+
+def aba_constants(robot: RobotModel) -> ABAConstants:
+    """The robot's constants for the articulated-body algorithm (cached per robot object)."""
+    cached = _ABA_CACHE.get(id(robot))
+    if cached is not None and cached[0] is robot:
+        return cached[1]
+    f64 = torch.float64
+    k = constants(robot)
+    n = len(k.parents)
+    order = list(ROTATION_FIRST)
+    swap = torch.zeros(4, 4, dtype=f64)  # (x, y) -> (-y, x) on both pairs
+    swap[0, 1] = swap[2, 3] = -1.0
+    swap[1, 0] = swap[3, 2] = 1.0
+    placement = [k.motion[i][:6].to("cpu", f64)[order][:, order] for i in range(n)]  # X_T
+    inertia = [k.inertia[i].to("cpu", f64)[order][:, order] for i in range(n)]
+    children = [[j for j, p in enumerate(k.parents) if p == i] for i in range(n)]
+    first_child = [p >= 0 and i == max(children[p]) for i, p in enumerate(k.parents)]
+
+    products = [(a, b) for a in (0, 1, 4) for b in (0, 1, 4) if a <= b] + [(a, b) for a in (0, 1, 4) for b in (2, 3, 5)]
+    outer_pairs = [(a, b) for i, a in enumerate(_REST) for b in _REST[i:]]
+    unit = torch.eye(6, dtype=f64)
+
+    def bias_matrix(spatial_inertia):
+        # v x* I v = sum over a <= b of v_a v_b B_ab, B_aa = e_a x* I e_a, B_ab = e_a x* I e_b + e_b x* I e_a;
+        # B_ab = 0 for two linear rows (u x* (m u) = 0), which leaves 15 products
+        return torch.stack([_force_cross(unit[a]) @ spatial_inertia @ unit[b]
+                            + (_force_cross(unit[b]) @ spatial_inertia @ unit[a] if a != b else 0) for a, b in products], 1)
+
+    def symmetric_unit(a, b):
+        m = torch.zeros(6, 6, dtype=f64)
+        m[a, b] = m[b, a] = 1.0
+        return m
+
+    motion_pairs, motion_z, force, transport = [], [], [], []
+    leaf_w, leaf_inv_d, leaf_columns, leaf_transport = [], [], [], []
+    for i, parent in enumerate(k.parents):
+        xt = placement[i]
+        motion_pairs.append(torch.cat((xt[_PAIRS], swap.T @ xt[_PAIRS])))  # Rz^T (x, y) = c (x, y) + s (y, -x)
+        motion_z.append(xt[_Z])
+        f = torch.zeros(6, 14, dtype=f64)  # X^T f = X_T^T Rz f, Rz (x, y) = c (x, y) + s (-y, x)
+        f[:, 0:4], f[:, 4:8], f[:, 12:14] = xt.T[:, _PAIRS], xt.T[:, _PAIRS] @ swap, xt.T[:, _Z]
+        force.append(f)
+        congruence = _linear_map(lambda r: _articulated(xt.T @ _rest_matrix(r) @ xt), 15)  # [21, 15]
+        k_x2, k_y2, k_x1, k_y1 = congruence[:, 5:8], congruence[:, 8:11], congruence[:, 11:13], congruence[:, 13:15]
+        own = _articulated(inertia[parent])[:, None] if first_child[i] else torch.zeros(21, 1, dtype=f64)
+        # K (c x - s y) + K' (s x + c y) = c (K x + K' y) + s (K' x - K y)
+        full = torch.cat((own, congruence, k_y2, -k_x2, k_y1, -k_x1), 1)
+        transport.append(full)
+        if children[i]:
+            for leaf_items in (leaf_w, leaf_inv_d, leaf_columns, leaf_transport):
+                leaf_items.append(None)
+            continue
+        u = inertia[i][:, 4:5]
+        d = inertia[i][4, 4]
+        projected = inertia[i] - u @ u.T / d
+        r = _rest_coordinates(projected)
+        weights = torch.zeros(26, 5, dtype=f64)  # the 26 input rows of ``transport`` from [1; c2; s2; c; s]
+        weights[0, 0] = 1.0
+        weights[1:6, 0], weights[6:12, 1], weights[12:16, 3], weights[16:22, 2], weights[22:26, 4] = (
+            r[:5], r[5:11], r[11:15], r[5:11], r[11:15])
+        leaf_w.append(u / d)
+        leaf_inv_d.append((1 / d).reshape(1))
+        leaf_columns.append(projected[:, :4].clone())
+        leaf_transport.append(full @ weights)
+
+    velocity_cross = torch.zeros(4, 6, dtype=f64)  # v x S = (w_y, -w_x, v_y, -v_x) on the pairs
+    velocity_cross[0, 1] = velocity_cross[2, 3] = 1.0
+    velocity_cross[1, 0] = velocity_cross[3, 2] = -1.0
+    gravity = k.gravity_acceleration.to("cpu", f64)[order]
+    to = dict(dtype=robot.dtype, device=robot.device)
+    convert = lambda items: tuple(None if t is None else t.to(**to) for t in items)  # noqa: E731
+    result = ABAConstants(
+        parents=k.parents,
+        has_children=tuple(bool(c) for c in children),
+        first_child=tuple(first_child),
+        motion_pairs=convert(motion_pairs),
+        motion_z=convert(motion_z),
+        force=convert(force),
+        transport=convert(transport),
+        bias=convert([bias_matrix(m) for m in inertia]),
+        bias_index=torch.tensor([a for a, _ in products] + [b for _, b in products], device=robot.device),
+        outer_left=torch.tensor([a for a, _ in outer_pairs], device=robot.device),
+        outer_right=torch.tensor([b for _, b in outer_pairs], device=robot.device),
+        outer=(-torch.stack([_rest_coordinates(symmetric_unit(a, b)) for a, b in outer_pairs], 1)).to(**to),
+        columns=_linear_map(lambda r: _rest_matrix(r)[:, :4].reshape(24), 15).to(**to),
+        velocity_cross=velocity_cross.to(**to),
+        gravity_pairs=convert([m @ gravity for m in motion_pairs]),
+        gravity_z=convert([m @ gravity for m in motion_z]),
+        leaf_w=convert(leaf_w),
+        leaf_inv_d=convert(leaf_inv_d),
+        leaf_columns=convert(leaf_columns),
+        leaf_transport=convert(leaf_transport),
+    )
+    _ABA_CACHE[id(robot)] = (robot, result)
+    return result
+
+
 def angle_of_rotation(rotation: torch.Tensor) -> torch.Tensor:
     """Rotation angle in [0, pi] of [..., 3, 3] matrices (robust near 0 and pi)."""
     skew_part = rotation - rotation.transpose(-1, -2)

@@ -27,21 +27,86 @@ def test_rnea_mass_matrix_bias_and_forward_dynamics(robot, pin_model, pin_data, 
         "mass": dynamics.mass_matrix(robot, q),
         "bias": dynamics.bias_forces(robot, q, qd),
         "gravity": dynamics.gravity_torques(robot, q),
-        "aba": dynamics.forward_dynamics(robot, q, qd, tau),
+        "aba": dynamics.forward_dynamics(robot, q, qd, tau),  # articulated-body algorithm (no graph)
+        "crba": dynamics.forward_dynamics(robot, q.clone().requires_grad_(), qd, tau).detach(),  # graph path
     }
     worst = dict.fromkeys(ours, 0.0)
     for k in range(len(q)):
         qk, vk, ak, tk = q[k].numpy(), qd[k].numpy(), qdd[k].numpy(), tau[k].numpy()
+        pin_aba = pinocchio.aba(pin_model, pin_data, qk, vk, tk)
         expected = {
             "rnea": pinocchio.rnea(pin_model, pin_data, qk, vk, ak),
             "mass": _symmetric(pinocchio.crba(pin_model, pin_data, qk)),
             "bias": pinocchio.nonLinearEffects(pin_model, pin_data, qk, vk),
             "gravity": pinocchio.computeGeneralizedGravity(pin_model, pin_data, qk),
-            "aba": pinocchio.aba(pin_model, pin_data, qk, vk, tk),
+            "aba": pin_aba,
+            "crba": pin_aba,
         }
         for name in ours:
             worst[name] = max(worst[name], _relative_error(ours[name][k].numpy(), expected[name]))
     assert max(worst.values()) <= RELATIVE, worst
+
+
+def _write_tree_robot(folder):
+    """A 6-joint tree (two bodies with two children each), tilted axes, off-centre inertias."""
+    links = ['<link name="base"/>']
+    joints = []
+    spec = [("a", "base", "0 0 0.1", "0 0 0", "0 0 1"), ("b", "a", "0.1 0 0.2", "0.3 0 0", "0 1 0"),
+            ("c", "b", "0 0.2 0.1", "0 0.5 0.2", "1 0 0"), ("d", "a", "-0.1 0.05 0.2", "0 0 1", "0.6 0 0.8"),
+            ("e", "d", "0.1 0.1 0.1", "0.2 0.1 0", "0 0 1"), ("f", "d", "0 -0.1 0.2", "0 0 0", "0 1 0")]
+    for j, (child, parent, xyz, rpy, axis) in enumerate(spec):
+        links.append(f'<link name="{child}"><inertial><origin xyz="0.0{j} 0.02 0.05" rpy="0.1 -0.2 0.3"/>'
+                     f'<mass value="{1 + 0.3 * j}"/><inertia ixx="0.02" iyy="0.03" izz="0.015" ixy="0.001" '
+                     'ixz="-0.002" iyz="0.0015"/></inertial></link>')
+        joints.append(f'<joint name="j{j}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
+                      f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/>'
+                      '<limit lower="-3" upper="3" effort="50" velocity="5"/></joint>')
+    path = folder / "tree.urdf"
+    path.write_text("\n".join(['<robot name="tree">', *links, *joints, "</robot>"]))
+    (folder / "tree_limits.yaml").write_text("free_motion:\n  q_max: 3.0\n  qd_max: 5.0\n  tau_max: 50.0\n")
+    return path
+
+
+def test_forward_dynamics_of_a_branched_tree_matches_pinocchio(tmp_path):
+    """The ABA's bookkeeping for several children per body and several leaves (the arm is a chain)."""
+    from sydebo.robot import load_robot
+
+    path = _write_tree_robot(tmp_path)
+    tree = load_robot(str(path))
+    assert tree.parents == (-1, 0, 1, 0, 3, 3)
+    model = pinocchio.buildModelFromUrdf(str(path))
+    data = model.createData()
+    generator = torch.Generator().manual_seed(3)
+    q, qd, tau = (torch.randn(40, 6, generator=generator, dtype=torch.float64) * s for s in (1.5, 2.0, 5.0))
+    aba = dynamics.forward_dynamics(tree, q, qd, tau)
+    crba = dynamics.forward_dynamics(tree, q.clone().requires_grad_(), qd, tau).detach()
+    expected = np.stack([pinocchio.aba(model, data, q[k].numpy(), qd[k].numpy(), tau[k].numpy()) for k in range(40)])
+    assert _relative_error(aba, expected) <= RELATIVE
+    assert _relative_error(crba, expected) <= RELATIVE
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")  # torch's make_dual setup
+def test_forward_dynamics_chooses_its_path_by_the_graph(robot, random_states):
+    """Inputs that autograd or torch.func records take CRBA + Cholesky (differentiable); the rest take
+    the in-place ABA, also inside inference mode and no_grad, with its buffers reused across calls."""
+    q, qd, _, tau = (t[:20] for t in random_states)
+    reference = dynamics.forward_dynamics(robot, q, qd, tau)
+    recorded = dynamics.forward_dynamics(robot, q.clone().requires_grad_(), qd, tau)
+    assert recorded.grad_fn is not None and reference.grad_fn is None
+    with torch.no_grad():
+        unrecorded = dynamics.forward_dynamics(robot, q.clone().requires_grad_(), qd, tau)
+    with torch.inference_mode():
+        inferred = dynamics.forward_dynamics(robot, q, qd, tau)
+    again = dynamics.forward_dynamics(robot, q, qd, tau)  # same buffers after the inference-mode call
+    for other in (recorded.detach(), unrecorded, inferred, again):
+        torch.testing.assert_close(other, reference, rtol=1e-12, atol=1e-12)
+    assert reference.shape == (20, 7) and reference.is_contiguous()
+    direction = torch.randn(20, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    with torch.autograd.forward_ad.dual_level():  # forward-mode duals take the recorded path too
+        dual = dynamics.forward_dynamics(robot, torch.autograd.forward_ad.make_dual(q, direction), qd, tau)
+        tangent = torch.autograd.forward_ad.unpack_dual(dual).tangent
+    d_q = dynamics.forward_dynamics_derivatives(robot, q, qd, tau)[1]
+    torch.testing.assert_close(tangent, (d_q @ direction[..., None])[..., 0], rtol=1e-9, atol=1e-9)
 
 
 def test_analytic_derivatives_match_pinocchio(robot, pin_model, pin_data, random_states):
@@ -241,7 +306,7 @@ def test_bad_inputs_name_the_expected_shape(robot):
 def test_small_and_large_batch_code_paths_agree(robot, random_states, monkeypatch):
     """Small batches factor M(q) with LAPACK and stack the RK4 stages into one derivative call; large
     ones factor entry-wise, take the stages one by one and work in cache-sized slices (here uneven:
-    50 + 50 + 28 states). Both must give the same answer."""
+    50 + 50 + 28 states, and 42 + 43 + 43 for the ABA). Both must give the same answer."""
     q, qd, _, tau = random_states
     x = torch.cat([q, qd], -1)
 
@@ -255,6 +320,7 @@ def test_small_and_large_batch_code_paths_agree(robot, random_states, monkeypatc
     monkeypatch.setattr(dynamics, "STACKED_STAGES_MAX_BATCH", 0)
     monkeypatch.setattr(dynamics, "FORWARD_CHUNK", 50)
     monkeypatch.setattr(dynamics, "DERIVATIVE_CHUNK", 50)
+    monkeypatch.setattr(dynamics, "ABA_CHUNK", 50)
     large_batch_paths = evaluate()
     for a, b in zip(torch.utils._pytree.tree_leaves(small_batch_paths), torch.utils._pytree.tree_leaves(large_batch_paths)):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)

@@ -152,7 +152,7 @@ def test_missing_and_broken_files(tmp_path):
     assert bad.returncode == 2 and bad.stderr.startswith("sweep: ") and "not valid YAML" in bad.stderr
 
 
-def test_fixed_scene_points_and_paper_config():
+def test_fixed_scene_points_and_the_scalability_config():
     config = SweepConfig.from_dict({"name": "clutter", "scenario": "clutter", "out": "unused",
                                     "seed": [0, 1], "decompose": [True, False]})
     points = config.points()
@@ -161,7 +161,8 @@ def test_fixed_scene_points_and_paper_config():
     paper = SweepConfig.load(CONFIGS / "scalability.yaml")
     grid = [(p.objects, p.decompose) for p in paper.points()]
     assert grid == [(n, d) for n in range(1, 5) for d in (True, False)] + [(n, True) for n in range(5, 11)]
-    assert paper.scenario == "generated_conveyor" and not paper.planner.refine and paper.planner.dt is None
+    # stage 1 only, with the quick discretisation (dt 0.05; docs/planner.md, the scalability numbers)
+    assert paper.scenario == "generated_conveyor" and not paper.planner.refine and paper.planner.dt == 0.05
 
 
 @pytest.mark.parametrize("backend", ["ray", "dask"])
