@@ -10,13 +10,12 @@ optimisation, subtask by subtask.
                       from stage 1; a rejected path sends the search on to the next-best goal
     -> Plan (a sydebo.trajectory.RunData): one Segment per action, costs, subtasks, statistics, timings
 
-Contact modes: the query labels segments free / hold / push / throw. A mode is optimised as itself only
-when ``sydebo.to.MODES`` registers it with the arm-only state (q, qd); the contact modes registered so
-far carry the object's state and contact force and need a problem built from the segment's object and
-contact geometry, which the planner does not build yet. Until then they are optimised as ``free``
-motion of the arm and gripper (the held box's mass is not modelled; pushes and throws are arm motions
-between the query's waypoints, the throw ending at its nominal release velocity). `PlannerModes`
-records which stand-ins a plan used (``Plan.metadata["to_modes"]``).
+Contact modes: the query labels segments free / hold / push / throw. They are optimised as arm-only
+motion (``STAND_IN_MODES``; the contact modes of ``sydebo.to`` carry the object's state and are not built
+here), but in stage 2 a held box is part of the dynamics: carrying pieces use the arm with the box merged
+into its last link (`sydebo.robot.with_payload`), so τ carries the box, and every segment records λ, the
+gripper's wrench on the box it holds or pushes (`_wrenches`). `resolve_to_modes` gives the mapping
+(``Plan.metadata["to_modes"]``).
 
 Every segment of the path is optimised, the stationary ones (gripper actions, waits) included, so each
 action's trajectory is the optimiser's dynamically consistent (x, u) and stage 1 and stage 2 cost the

@@ -422,3 +422,20 @@ def test_carried_boxes_are_in_the_dynamics_and_their_wrench_is_recorded(scene, r
     assert np.abs(force - expected).max() <= 0.1 * weight[2] + 0.1 * np.abs(expected).max()
     free = refined.segments[0]  # approaching: no contact
     assert np.all(free.lam == 0.0)
+
+
+def test_blocked_bin_is_reported_with_its_subgoal(robot):
+    """A lid over bin_1 (a slab just above its rim): the black box bound for it cannot be released there;
+    the plan ends with a report naming the subgoal and the reason, not an exception or an endless search."""
+    from sydebo.scenes import Table
+
+    scene = generate_conveyor_scene(2, seed=0)
+    bin_1 = [b for b in scene.bins if b.name == "bin_1"][0]
+    lid = Table(name="lid", centre=bin_1.centre, size=(bin_1.size[1] + 0.1, bin_1.size[0] + 0.1),
+                top_z=bin_1.rim_z + 0.03, yaw=bin_1.yaw, role="robot")
+    blocked = dataclasses.replace(scene, tables=(*scene.tables, lid))
+    config = dataclasses.replace(STAGE1, search=SearchConfig(node_budget=100, time_budget=120.0))
+    result = plan(blocked, config=config, robot=robot)
+    assert not result.solved and result.segments == []
+    report = result.explain()
+    assert "(in box_1 bin_1)" in report and "bin_1 has no open area" in report, report
