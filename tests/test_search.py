@@ -503,10 +503,10 @@ def test_clutter_subtask_with_the_geometric_query(robot, clutter_subtask):
     assert result.status == SearchStatus.SOLVED, result.explain()
     first, second = result.solutions
     assert first.cost <= second.cost
-    # they differ in the order of box_1 and box_2 (the paper's Fig. 6 bifurcation); which order is
-    # cheaper depends on the IK solutions behind the stand-in cost
-    assert {first.actions[4], second.actions[4]} == {"(move-to-object-top iiwa box_1 table_0)",
-                                                     "(move-to-object-top iiwa box_2 table_0)"}
+    # they bifurcate (the paper's Fig. 6) where box_1 and box_2 are cleared: in their order or in a grasp
+    # choice; which is cheaper depends on the IK solutions behind the stand-in cost
+    differ = [i for i, (a, b) in enumerate(zip(first.actions, second.actions)) if a != b]
+    assert differ and all(4 <= i < 12 for i in differ), (first.actions, second.actions)
     for solution in result.solutions:
         actions = solution.actions
         assert len(actions) == 16
