@@ -30,6 +30,8 @@ from sydebo.scenes import load_scene
 from sydebo.symbolic import plan_by_decomposition, problem_from_scene
 
 POSITION_TOL, ROTATION_TOL = 5e-3, 0.05
+# moves whose gripper turns between pointing down and level (the first approach from rest, gripper up, too)
+TRANSITS_IN_CLUTTER_PLAN = 4
 
 
 # ------------------------------------------------------------------------------------------------
@@ -142,6 +144,8 @@ def test_builtin_configs_load():
     (lambda d: d["table"].update(slot_reach_top=[0.8, 0.4]), "table.slot_reach_top must be [low, high]"),
     (lambda d: d["ik"].update(n_seeds=2.5), "ik.n_seeds: expected an integer"),
     (lambda d: d["timing"].update(velocity_margin=0.9), "timing.velocity_margin must be >= 1"),
+    (lambda d: d["clearance"].update(gripper_min=[0.0, 0.0]), "clearance.gripper_min/gripper_max must be 3 values"),
+    (lambda d: d["transit"].update(rise=0.0), "transit.rise must be > 0"),
 ])
 def test_bad_config_is_rejected_with_the_key(edit, message):
     data = yaml.safe_load((QUERY_DIR / "clutter.yaml").read_text())
@@ -193,7 +197,14 @@ def test_top_grasp_waypoints_sit_above_the_box_centre(clutter, clutter_query, ro
 
 def test_side_grasp_approaches_along_the_robot_forward_axis(clutter, clutter_query, robot):
     config = clutter_query.config.side_grasp
-    (child,) = clutter_query.expand(*clutter_query.initial_state(), ["(move-to-object-side iiwa box_1 table_0)"])
+    world, robot_state = clutter_query.initial_state()
+    (blocked,) = clutter_query.expand(world, robot_state, ["(move-to-object-side iiwa box_1 table_0)"])
+    # box_3 stands in box_1's side corridor at the start: the gripper would pass through it
+    assert not blocked.feasible and "box_3" in blocked.failure.reason and blocked.failure.waypoint == "pre-grasp"
+    away = np.eye(4)
+    away[:3, 3] = (0.0, -0.7, 0.821)  # box_3 set aside on table_2
+    world = world.with_box("box_3", BoxPlacement(away, "table_2"))
+    (child,) = clutter_query.expand(world, robot_state, ["(move-to-object-side iiwa box_1 table_0)"])
     assert child.feasible
     box = clutter.box("box_1")
     grasp, pre = segment(child, "grasp"), segment(child, "pre-grasp")
@@ -204,6 +215,15 @@ def test_side_grasp_approaches_along_the_robot_forward_axis(clutter, clutter_que
     for seg in (pre, grasp):
         position, rotation = pose_residual(world_tcp(robot, clutter, seg.goal_q), seg.target)
         assert position <= POSITION_TOL and rotation <= ROTATION_TOL
+
+
+def set_aside(world, boxes):
+    """The world with ``boxes`` moved off to table_2's far edge (out of every path)."""
+    for k, name in enumerate(boxes):
+        pose = np.eye(4)
+        pose[:3, 3] = (-0.3 + 0.1 * k, -1.1, 0.821)
+        world = world.with_box(name, BoxPlacement(pose, "table_2"))
+    return world
 
 
 def test_far_box_is_pruned_with_action_waypoint_pose_and_residual(clutter_query):
@@ -221,8 +241,10 @@ def test_far_box_is_pruned_with_action_waypoint_pose_and_residual(clutter_query)
 
 def test_far_boxes_are_out_of_top_grasp_reach_but_side_grasps_work(clutter_query):
     """box_0 and box_5 stand 0.84-0.87 m from the base: beyond a vertical gripper's reach, which is why
-    the authors grasped them from the side."""
+    the authors grasped them from the side (once the boxes in their side corridors are gone: with them the
+    gripper's pre-grasp overlaps them and the clearance check prunes it)."""
     world, robot_state = clutter_query.initial_state()
+    world = set_aside(world, ("box_1", "box_2", "box_6", "box_7"))
     actions = [f"(move-to-object-{mode} iiwa {box} table_0)" for box in ("box_0", "box_5") for mode in ("top", "side")]
     top_0, side_0, top_5, side_5 = clutter_query.expand(world, robot_state, actions)
     assert not top_0.feasible and not top_5.feasible and side_0.feasible and side_5.feasible
@@ -391,6 +413,7 @@ def test_min_max_solution_against_random_solutions():
 # ------------------------------------------------------------------------------------------------
 def test_children_batch_by_mode_and_knots(clutter_query):
     world, robot_state = clutter_query.initial_state()
+    world = set_aside(world, ("box_1", "box_2", "box_6", "box_7"))
     actions = [f"(move-to-object-{m} iiwa {b} table_0)" for b in ("box_3", "box_4", "box_0") for m in ("top", "side")]
     children = clutter_query.expand(world, robot_state, actions)
     assert children[0].feasible and not children[4].feasible and children[5].feasible  # box_0: side only
@@ -420,11 +443,16 @@ def test_fixed_knots_make_one_batch_per_mode(clutter, robot):
     query = GeometricQuery(clutter, robot, QueryConfig.from_dict(data))
     children = query.expand(*query.initial_state(), ["(move-to-object-top iiwa box_3 table_0)", "(move-to-object-side iiwa box_4 table_0)"])
     (batch,) = batch_segments(children)
-    assert batch.N == 40 and batch.B == 4
+    # from rest (gripper pointing up) the top grasp turns at a transit before its pre-grasp (the side one's
+    # transit is out of reach: it goes straight)
+    names = [s.name for c in children for s in c.segments]
+    assert names == ["transit", "pre-grasp", "grasp", "pre-grasp", "grasp"]
+    assert batch.N == 40 and batch.B == len(names)
     durations = [seg.duration for child in children for seg in child.segments]
     np.testing.assert_allclose(batch.dt.numpy() * 40, durations)
     margin, qd_max = query.config.timing.velocity_margin, robot.planning_limits.qd_max
-    for duration, nominal, seg in zip(durations, [2.5, 0.75, 2.5, 0.75], [s for c in children for s in c.segments]):
+    nominal_durations = [2.5, query.config.transit.descent_duration, 0.75, 2.5, 0.75]
+    for duration, nominal, seg in zip(durations, nominal_durations, [s for c in children for s in c.segments]):
         # the configured duration, or just long enough for the velocity limits (dt stretches, N stays)
         needed = margin * float(((seg.goal_q - seg.start_q).abs() / qd_max).max())
         assert duration == pytest.approx(max(nominal, needed))
@@ -451,7 +479,10 @@ def test_clutter_plan_is_kinematically_feasible(clutter_run, clutter, robot):
     plan, requests = clutter_run
     assert len(plan) == 24
     residuals = assert_waypoints_reached(robot, clutter, requests)
-    assert len(residuals) == 35  # 12 motions of 2 waypoints (6 approaches, 6 placements), 11 with a lift
+    transits = sum(seg.name == "transit" for request in requests for seg in request.segments)
+    assert transits == TRANSITS_IN_CLUTTER_PLAN
+    # 12 motions of 2 waypoints (6 approaches, 6 placements), 11 with a lift, and the transits
+    assert len(residuals) == 35 + transits
     for previous, request in zip(requests, requests[1:]):
         assert request.start_time == pytest.approx(previous.end_time)
         assert torch.equal(request.segments[0].start_q, previous.segments[-1].goal_q)
@@ -557,7 +588,7 @@ def test_stretched_belt_approach_is_aimed_at_the_new_end_time(conveyor, conveyor
     action = "(move-to-object-top iiwa box_0 belt)"
     (nominal,) = conveyor_query.expand(*conveyor_query.initial_state(), [action])
     (slow,) = query.expand(*query.initial_state(), [action])
-    assert slow.feasible and slow.end_time > nominal.end_time + 1.0
+    assert slow.feasible and slow.end_time > nominal.end_time + 0.5
     box = conveyor.box("box_0")
     expected = np.array(box.position) + np.array(conveyor.belt.velocity) * slow.end_time
     grasp = segment(slow, "grasp")
@@ -579,3 +610,104 @@ def test_stretched_push_approach_waits_less(conveyor, conveyor_query, robot):
     assert arrival(slow) > arrival(nominal) + 1.0
     assert slow.wait == pytest.approx(nominal.wait - (arrival(slow) - arrival(nominal)))
     assert slow.end_time == pytest.approx(nominal.end_time, abs=query.config.timing.dt)  # the box arrives then
+
+
+# ------------------------------------------------------------------------------------------------
+# clearance: transfer moves keep the gripper and the carried box above tables, belt, bins and boxes
+# ------------------------------------------------------------------------------------------------
+TRANSFERS = ("transit", "pre-grasp", "pre-place", "pre-release", "pre-push")
+GRIPPER_FRAMES = ("wsg_fingertip_left", "wsg_fingertip_right", "wsg_tcp")
+
+
+def over(centre, half, yaw, points):
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = (points[:, :2] - np.asarray(centre)) @ np.array([[c, s], [-s, c]]).T
+    return np.all(np.abs(local) <= half, axis=1)
+
+
+def lowest_clearance_along(robot, scene, world, seg, exclude, samples=41):
+    """Independent FK along the straight joint-space path of a segment: the least height of the fingertips
+    (and the held box's corners in a hold move) above the table tops, the belt, the bin rims and the other
+    boxes' tops they pass over (inf: over nothing)."""
+    s = torch.linspace(0, 1, samples, dtype=torch.float64)[:, None]
+    path = seg.start_q + s * (seg.goal_q - seg.start_q)
+    c, sn = math.cos(scene.robot.yaw), math.sin(scene.robot.yaw)
+    base = np.eye(4)
+    base[:3, :3] = [[c, -sn, 0], [sn, c, 0], [0, 0, 1]]
+    base[:3, 3] = scene.robot.position
+    points = [(base @ frame_pose(robot, path, frame).numpy())[:, :3, 3] for frame in GRIPPER_FRAMES]
+    if seg.mode == "hold" and world.held is not None:
+        tcp = base @ frame_pose(robot, path, "wsg_tcp").numpy()
+        size = np.array(scene.box(world.held.name).size)
+        for corner in np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size / 2:
+            points.append((tcp @ world.held.grasp @ np.r_[corner, 1.0])[:, :3])
+    points = np.concatenate(points)
+    obstacles = [(t.centre, np.array(t.size) / 2, t.yaw, t.top_z) for t in scene.surfaces()]
+    obstacles += [(b.centre, np.array(b.size[:2]) / 2, b.yaw, b.bottom_z + b.size[2]) for b in scene.bins]
+    for name, placement in world.boxes.items():
+        if name in exclude or placement.where == "gripper":
+            continue
+        pose, size = placement.pose_at(seg.t_start), scene.box(name).size
+        obstacles.append((pose[:2, 3], np.array(size[:2]) / 2, math.atan2(pose[1, 0], pose[0, 0]), pose[2, 3] + size[2] / 2))
+    lowest = math.inf
+    for centre, half, yaw, top in obstacles:
+        inside = over(centre, half, yaw, points)
+        if inside.any():
+            lowest = min(lowest, float((points[inside, 2] - top).min()))
+    return lowest
+
+
+@pytest.mark.parametrize("run", ["clutter_run", "conveyor_run"])
+def test_transfer_moves_clear_tables_belt_bins_and_boxes(run, request, robot):
+    """Every move to a transit or a pre-pose keeps the fingertips (and a carried box) at least the configured
+    margin above whatever it passes over, on its straight joint-space path (FK here, not the query's)."""
+    scene = request.getfixturevalue(run.replace("_run", ""))
+    query = request.getfixturevalue(run.replace("_run", "_query"))
+    margin = query.config.clearance.margin
+    _, requests = request.getfixturevalue(run)
+    world = query.initial_state()[0]
+    checked = 0
+    for req in requests:
+        exclude = {req.action.box}
+        for seg in req.segments:
+            if seg.name in TRANSFERS:
+                lowest = lowest_clearance_along(robot, scene, world, seg, exclude)
+                assert lowest >= margin - 1e-9, (req.action.name, seg.name, lowest)
+                checked += 1
+        world = req.world
+    assert checked >= 12
+
+
+def test_a_top_to_side_move_turns_at_a_transit(clutter_query, clutter):
+    """The issue-7 case: after setting a top-grasped box down on the free table, the move to a side
+    pre-grasp turns the gripper from pointing down to level. It turns at a transit first: the pre-grasp
+    raised is beyond the elbow's reach so close to the base, so the transit is where the move starts (the
+    lift's pose) with the pre-grasp's orientation; then the gripper travels level and lowers onto the pre-grasp."""
+    (child,) = run_plan(clutter_query, ["(move-to-object-top iiwa box_3 table_0)", "(grasp-top iiwa box_3)",
+                                       "(move-to-free-table iiwa box_3 table_2)", "(release iiwa box_3 table_2)",
+                                       "(move-to-object-side iiwa box_1 table_0)"])[-1:]
+    assert [s.name for s in child.segments] == ["lift", "transit", "pre-grasp", "grasp"]
+    lift, transit, pre = child.segments[:3]
+    np.testing.assert_allclose(transit.target[:3, :3], pre.target[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(transit.target[:3, 3], lift.target[:3, 3], atol=1e-12)
+    assert transit.target[2, 3] > pre.target[2, 3] + 0.2
+
+
+def test_a_move_that_passes_too_low_is_pruned_naming_the_obstacle(clutter, robot):
+    config = load_query_config("clutter")
+    strict = dataclasses.replace(config, transit=None, clearance=dataclasses.replace(config.clearance, margin=0.1))
+    query = GeometricQuery(clutter, robot, strict)
+    world, robot_state = query.initial_state()
+    requests = run_plan(query, ["(move-to-object-top iiwa box_3 table_0)", "(grasp-top iiwa box_3)",
+                                "(move-to-free-table iiwa box_3 table_2)", "(release iiwa box_3 table_2)"])
+    (child,) = query.expand(requests[-1].world, requests[-1].robot, ["(move-to-object-side iiwa box_1 table_0)"])
+    assert not child.feasible and child.failure.waypoint == "pre-grasp"
+    assert "table_0" in child.failure.reason and "clearance margin 100 mm" in child.failure.reason
+
+
+def test_ik_keeps_off_the_joint_limits(clutter_run, clutter_query, robot):
+    _, requests = clutter_run
+    bound = robot.planning_limits.q_max - clutter_query.config.ik.joint_margin
+    for req in requests:
+        for seg in req.motion_segments:
+            assert bool((seg.goal_q.abs() <= bound + 1e-9).all()), (req.action.name, seg.name)

@@ -20,6 +20,8 @@ ik:
   n_seeds: 8
   max_iterations: 100
   seed: 0
+  joint_margin: 0.05       # rad inside the planning box: a pre-place at J6 = 2.094 (the URDF limit) met MuJoCo's
+                           # joint-limit constraint, which saturated J6's 40 N m while the arm stood still
 lift:
   height: 0.25             # HEAD traj_setup: lift +0.25 z in 0.75 s (notes §4.2)
   duration: 0.75
@@ -43,3 +45,15 @@ table:
   slot_edge_margin: 0.06
   slot_reach_top: [0.45, 0.75]   # slot distance from the base axis, by grasp (IK-feasible bands of the IIWA7)
   slot_reach_side: [0.68, 0.80]  # a level gripper pointing outward needs the slot farther out
+transit:
+  rise: 0.25               # the pre-pose raised by the lift height: turn and travel up there, then lower onto it
+  min_turn: 0.5            # rad: a move whose approach axis turns more (top <-> side/level gripper) gets one; in
+                           # clutter, the direct top-to-side move dipped the fingers onto table_0 (issue 7)
+  descent_duration: 0.75   # s, the straight descent from the transit to the pre-pose (the transit gets the
+                           # move's configured duration)
+  min_distance: null       # m: no transit for distance alone (the clearance check adds one where needed)
+clearance:
+  margin: 0.02             # every gripper-hull / held-box corner 2 cm above the tables, belt, bin rims, box tops
+  samples: 25              # points along each transfer move's straight joint-space path
+  gripper_min: [-0.20, -0.073, -0.0375]  # hull of the WSG-50 (fingers, base) and the wrist flange in the TCP
+  gripper_max: [0.0035, 0.073, 0.0375]   # frame (x approach, y closing), from data/robots/iiwa7.urdf

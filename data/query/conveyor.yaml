@@ -19,6 +19,8 @@ ik:
   n_seeds: 8
   max_iterations: 100
   seed: 0
+  joint_margin: 0.05       # rad inside the planning box: a pre-place at J6 = 2.094 (the URDF limit) met MuJoCo's
+                           # joint-limit constraint, which saturated J6's 40 N m while the arm stood still
 lift:
   height: 0.25             # move-to-object lift +0.25 z in 1 s (notes §4.3)
   duration: 1.0
@@ -60,3 +62,15 @@ throw:
   max_speed_ratio: 0.95
   release_seed: [0.18, 1.15, -0.57, -0.68, 0.65, 0.84, -0.22]  # the grid's IK solution (the 0.80x branch)
   durations: [2.0, 1.0, 1.0]  # throw [2, 1] s (notes §4.3), plus a 1 s follow-through to rest
+transit:
+  rise: 0.25               # the pre-pose raised by the lift height: turn and travel up there, then lower onto it
+  min_turn: 0.5            # rad: a move whose approach axis turns more (top <-> side/level gripper) gets one; in
+                           # clutter, the direct top-to-side move dipped the fingers onto table_0 (issue 7)
+  descent_duration: 0.75   # s, the straight descent from the transit to the pre-pose (the transit gets the
+                           # move's configured duration)
+  min_distance: null       # m: no transit for distance alone (the clearance check adds one where needed)
+clearance:
+  margin: 0.02             # every gripper-hull / held-box corner 2 cm above the tables, belt, bin rims, box tops
+  samples: 25              # points along each transfer move's straight joint-space path
+  gripper_min: [-0.20, -0.073, -0.0375]  # hull of the WSG-50 (fingers, base) and the wrist flange in the TCP
+  gripper_max: [0.0035, 0.073, 0.0375]   # frame (x approach, y closing), from data/robots/iiwa7.urdf

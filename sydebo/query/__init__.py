@@ -13,6 +13,7 @@ Typical use by the search::
 
 from .config import (
     BinConfig,
+    ClearanceConfig,
     GraspConfig,
     GripperConfig,
     IKConfig,
@@ -24,6 +25,7 @@ from .config import (
     ThrowConfig,
     ThrowPoseConfig,
     TimingConfig,
+    TransitConfig,
     default_query_config,
     load_query_config,
 )
@@ -48,6 +50,7 @@ __all__ = [
     "ACTIONS",
     "BinConfig",
     "BoxPlacement",
+    "ClearanceConfig",
     "GeometricQuery",
     "GraspConfig",
     "GripperConfig",
@@ -70,6 +73,7 @@ __all__ = [
     "ThrowPoseConfig",
     "ThrowRelease",
     "TimingConfig",
+    "TransitConfig",
     "WorldState",
     "batch_segments",
     "default_query_config",

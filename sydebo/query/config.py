@@ -96,7 +96,8 @@ class GripperConfig:
 
 @dataclasses.dataclass(frozen=True)
 class IKConfig:
-    """Batched IK (``sydebo.kinematics.inverse_kinematics``) on ``frame``, within the planning limits."""
+    """Batched IK (``sydebo.kinematics.inverse_kinematics``) on ``frame``, within the planning limits less
+    ``joint_margin``."""
 
     frame: str
     position_tolerance: float = _field("positive")
@@ -104,6 +105,7 @@ class IKConfig:
     n_seeds: int = _field("positive")
     max_iterations: int = _field("positive")
     seed: int = 0
+    joint_margin: float = _field("non_negative", default=0.0)  # rad inside the planning joint box
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +231,44 @@ class ThrowConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class TransitConfig:
+    """A raised waypoint before a long move's pre-pose (pre-grasp, pre-place, pre-release, pre-push): the
+    pre-pose lifted by ``rise``, with its orientation. The move then turns and travels at that height and
+    lowers straight onto the pre-pose in ``descent_duration`` (the transit takes the move's configured
+    duration). Added when the gripper's approach axis turns by more than ``min_turn`` between the start and
+    the pre-pose (a top grasp to a level one swings the fingers down), when the TCP travels more than
+    ``min_distance`` horizontally (null: never for distance alone), and whenever the direct move fails the
+    clearance check (``ClearanceConfig``). A transit IK cannot reach is dropped (the direct move stays,
+    subject to the clearance check)."""
+
+    rise: float = _field("positive")
+    min_turn: float = _field("non_negative")
+    descent_duration: float = _field("positive")
+    min_distance: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ClearanceConfig:
+    """The clearance check of every transfer motion (to a transit, to a pre-pose, the throw's wind-up and
+    follow-through): at ``samples`` points of its straight joint-space path (the geometric path of the
+    query's rest-to-rest cubic), every corner of the gripper's hull (``gripper_min`` .. ``gripper_max``, an
+    axis-aligned box in the TCP frame) and of the held box must lie ``margin`` above any table, the belt, a
+    bin's rim and any other box's top that it is over. A move that fails is given a transit, and pruned
+    (naming the obstacle and the clearance) if it still fails."""
+
+    margin: float = _field("non_negative")
+    samples: int = _field("positive")
+    gripper_min: tuple[float, ...]
+    gripper_max: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.gripper_min) != 3 or len(self.gripper_max) != 3 or any(
+                low >= high for low, high in zip(self.gripper_min, self.gripper_max)):
+            raise QueryConfigError("clearance.gripper_min/gripper_max must be 3 values each, min < max per axis, "
+                                   f"got {list(self.gripper_min)}, {list(self.gripper_max)}")
+
+
+@dataclasses.dataclass(frozen=True)
 class QueryConfig:
     """Everything the geometric query needs (see the section classes)."""
 
@@ -243,6 +283,8 @@ class QueryConfig:
     push: PushConfig | None = None
     throw: ThrowConfig | None = None
     belt: BeltConfig | None = None
+    transit: TransitConfig | None = None
+    clearance: ClearanceConfig | None = None
     gravity: float = _field("positive", default=9.81)
 
     def __post_init__(self) -> None:

@@ -170,6 +170,39 @@ def bin_opening_centre(bin_: Bin) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
+# Clearance
+# ----------------------------------------------------------------------------------------------
+def box_corners(size, pose: np.ndarray | None = None) -> np.ndarray:
+    """The 8 corners ([8, 3]) of a box of ``size`` centred at the origin of ``pose`` (default: identity)."""
+    half = np.asarray(size, dtype=float) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    return corners if pose is None else corners @ pose[:3, :3].T + pose[:3, 3]
+
+
+def lowest_clearance(points: np.ndarray, obstacles) -> tuple[float, int, str | None]:
+    """How far the points ([M, 3], world) lie above the obstacles they are over: the least
+    z - top over every (point, obstacle) pair with the point's xy over the obstacle's footprint.
+    ``obstacles``: (name, centre xy, half size xy, yaw, top z) rectangles. Returns (clearance, point index,
+    obstacle name); (inf, -1, None) when no point is over any obstacle."""
+    best, index, name = math.inf, -1, None
+    for obstacle, centre, half, yaw, top in obstacles:
+        local = (points[:, :2] - np.asarray(centre)) @ axes_xy(yaw).T
+        over = np.all(np.abs(local) <= np.asarray(half), axis=1)
+        if not over.any():
+            continue
+        gap = np.where(over, points[:, 2] - top, math.inf)
+        i = int(np.argmin(gap))
+        if gap[i] < best:
+            best, index, name = float(gap[i]), i, obstacle
+    return best, index, name
+
+
+def elevation(pose: np.ndarray) -> float:
+    """The angle (rad) of a pose's approach (x) axis above the horizontal (-pi/2: pointing down)."""
+    return math.asin(max(-1.0, min(1.0, float(pose[2, 0]))))
+
+
+# ----------------------------------------------------------------------------------------------
 # Ballistics
 # ----------------------------------------------------------------------------------------------
 def ballistic_launch(start, target, launch_angle: float, gravity: float) -> tuple[np.ndarray, float] | None:
@@ -205,13 +238,16 @@ __all__ = [
     "base_pose",
     "bin_opening_centre",
     "bin_release_point",
+    "box_corners",
     "box_pose",
+    "elevation",
     "gripper_rotation",
     "horizontal_distance",
     "horizontal_unit",
     "inverse",
     "min_max_solution",
     "level_gripper",
+    "lowest_clearance",
     "moved_along",
     "outward_alignment",
     "pitched",

@@ -53,11 +53,13 @@ from .geometry import (
     base_pose,
     bin_opening_centre,
     bin_release_point,
+    box_corners,
     box_pose,
     gripper_rotation,
     horizontal_unit,
     inverse,
     level_gripper,
+    lowest_clearance,
     min_max_solution,
     moved_along,
     outward_alignment,
@@ -65,7 +67,9 @@ from .geometry import (
     table_slots,
     transform,
     translated,
+    elevation,
     upright,
+    yaw_of,
 )
 from .state import BoxPlacement, HeldBox, RobotState, WorldState
 
@@ -230,7 +234,10 @@ class MotionRequest:
 @dataclasses.dataclass
 class _Step:
     """A segment before IK: its waypoint (world TCP pose) or None for a stationary one; ``nominal``: its
-    configured (N, dt), which ``GeometricQuery._stretch`` may lengthen."""
+    configured (N, dt), which ``GeometricQuery._stretch`` may lengthen. ``checked``: a transfer motion whose
+    path the clearance check covers; ``transfer``: one that may be given a transit (``transit``: the one
+    inserted before it; ``transit_dropped``: IK could not reach it); ``optional``: a transit, dropped
+    rather than pruning its child when IK fails."""
 
     name: str
     mode: str
@@ -240,6 +247,13 @@ class _Step:
     target: np.ndarray | None = None
     q: torch.Tensor | None = None
     nominal: tuple[int, float] = (0, 0.0)
+    checked: bool = False
+    transfer: bool = False
+    transit: "_Step | None" = None
+    transit_dropped: bool = False
+    optional: bool = False
+    start_pose: np.ndarray | None = None  # a transit's: the TCP pose the move starts from
+    candidate: int = 0  # a transit's: which of GeometricQuery._transit_candidates it aims at
 
     @property
     def duration(self) -> float:
@@ -339,6 +353,11 @@ class GeometricQuery:
             raise QueryError(f"throw.release_seed has {len(throw.release_seed)} joint values; robot {robot.name!r} has {robot.nq}")
         self.base = base_pose(scene)
         self.base_inverse = inverse(self.base)
+        # IK keeps its solutions ik.joint_margin inside the planning box: at the box's edge (J2, J4, J6: the
+        # URDF limits) the simulator's joint-limit constraint pushes back on the controller.
+        limits = robot.planning_limits
+        self._ik_robot = dataclasses.replace(robot, planning_limits=dataclasses.replace(
+            limits, q_max=limits.q_max - self.config.ik.joint_margin)) if self.config.ik.joint_margin > 0 else robot
         self._slots: dict[str, np.ndarray] = {}
         self._release_points: dict[tuple[str, str], np.ndarray | None] = {}
 
@@ -383,7 +402,9 @@ class GeometricQuery:
             self._sketch(draft)
         self._solve_waypoints(drafts)
         self._throw_releases([d for d in drafts if d.failure is None and d.throw is not None])
+        self._clear_paths(drafts)
         self._retime(drafts)
+        self._check_clearance(drafts)
         return self._assemble(drafts)
 
     # -- sketching: waypoints and timing per action kind ----------------------------------------
@@ -393,18 +414,25 @@ class GeometricQuery:
             raise QueryError(f"{action.name}: unknown box {action.box!r}")
         builder = getattr(self, "_sketch_" + action.kind.replace("-", "_"))
         builder(draft)
+        if draft.failure is None:
+            transits = [self._insert_transit(draft, step) for step in draft.steps
+                        if step.transfer and self._wants_transit(draft, step)]
+            if transits and draft.sync is not None:
+                draft.sync()  # the transit's descent moves the end: waits and belt-box targets follow
         if draft.failure is not None:
             logger.debug("pruned %s", draft.failure)
 
     def _step(self, name: str, duration: float, mode: str, width: float, target: np.ndarray | None = None,
-              wait: bool = False) -> _Step:
+              wait: bool = False, transfer: bool = False) -> _Step:
         """A segment of ``duration`` discretised by the timing config: N = round(T / dt) (waits: ceil, so
-        the box has arrived), or the fixed ``knots_per_segment`` for motions."""
+        the box has arrived), or the fixed ``knots_per_segment`` for motions. ``transfer``: the long move to
+        a pre-pose (clearance-checked, may get a transit)."""
         N, dt = self._knots(duration, target is not None, _ceil if wait else round)
-        return _Step(name, mode, N, dt, width, target, nominal=(N, dt))
+        return _Step(name, mode, N, dt, width, target, nominal=(N, dt), checked=transfer, transfer=transfer)
 
     def _joint_step(self, name: str, duration: float, mode: str, width: float) -> _Step:
-        """A motion whose goal is set in joint space later (``step.q``; no IK waypoint)."""
+        """A motion whose goal is set in joint space later (``step.q``; no IK waypoint). Not clearance-checked:
+        the throw's wind-up and follow-through follow from the configured release (docs/query.md)."""
         N, dt = self._knots(duration, True, round)
         return _Step(name, mode, N, dt, width, None, nominal=(N, dt))
 
@@ -435,7 +463,7 @@ class GeometricQuery:
         """Carry the held box: the lift (when leaving a contact), then to ``pre`` and down to ``target``."""
         closed = self.config.gripper.closed_width
         self._lift(draft, "hold", closed)
-        draft.steps.append(self._step(names[0], durations[0], "hold", closed, pre))
+        draft.steps.append(self._step(names[0], durations[0], "hold", closed, pre, transfer=True))
         draft.steps.append(self._step(names[1], durations[1], "hold", closed, target))
 
     def _sketch_approach(self, draft: _Draft) -> None:
@@ -447,7 +475,7 @@ class GeometricQuery:
             return
         self._lift(draft, "free", gripper.open_width)
         # Targets are set by aim() once the end time is known: belt boxes are aimed at where they will be then.
-        pre_step = self._step("pre-grasp", grasp.durations[0], "free", gripper.open_width, np.eye(4))
+        pre_step = self._step("pre-grasp", grasp.durations[0], "free", gripper.open_width, np.eye(4), transfer=True)
         grasp_step = self._step("grasp", grasp.durations[1], "free", gripper.open_width, np.eye(4))
         draft.steps += [pre_step, grasp_step]
         height = self.scene.box(action.box).size[2]
@@ -455,7 +483,8 @@ class GeometricQuery:
         def aim() -> list[_Step]:
             """Wait (after the lift) for a belt box to come within reach, then aim at where the box is when
             the motion ends."""
-            self._set_wait(draft, self._pick_wait(placement, draft.motion_end_time), pre_step, gripper.open_width)
+            self._set_wait(draft, self._pick_wait(placement, draft.motion_end_time), pre_step.transit or pre_step,
+                           gripper.open_width)
             pose = placement.pose_at(draft.end_time)
             point = pose[:3, 3] + (height / 2 - grasp.depth) * pose[:3, 2]
             if action.grasp_mode == "top":
@@ -468,6 +497,9 @@ class GeometricQuery:
             moved = [] if np.array_equal(grasp_step.target, target) else [pre_step, grasp_step]
             grasp_step.target = target
             pre_step.target = moved_along(target, (-grasp.approach, 0.0, 0.0))
+            if pre_step.transit is not None:
+                pre_step.transit.target = self._transit_target(draft, pre_step.transit)
+                moved = [pre_step.transit, *moved] if moved else []
             return moved
 
         aim()
@@ -654,7 +686,7 @@ class GeometricQuery:
                           self._contact_point(draft, geometry.arrival, geometry.direction, geometry.half_depth + config.standoff))
         self._lift(draft, "free", gripper.push_width)
         draft.steps.append(self._step("pre-push", config.durations[0], "free", gripper.push_width,
-                                      translated(start, config.approach * Z)))
+                                      translated(start, config.approach * Z), transfer=True))
         draft.steps.append(self._step("push-start", config.durations[1], "free", gripper.push_width, start))
         crossing = geometry.crossing
         if crossing is not None:
@@ -733,26 +765,39 @@ class GeometricQuery:
     def _solve_waypoints(self, drafts: list[_Draft], pending: dict[int, list[_Step]] | None = None) -> None:
         """One batched IK call per waypoint level; a child whose waypoint fails is pruned. ``pending``: the
         steps to solve per draft index (default: every waypoint of every draft). A step is seeded with its
-        previous solution if it has one, else with the one before it (level 0: the parent's q)."""
+        previous solution if it has one, else with the one before it (level 0: the parent's q). A transit is
+        solved after the pre-pose below it, from that solution, and seeds nothing: the pre-pose and what
+        follows are solved as without it."""
         ik = self.config.ik
         current = {i: draft.robot.q for i, draft in enumerate(drafts)}
         if pending is None:
             pending = {i: [step for step in draft.steps if step.target is not None] for i, draft in enumerate(drafts)}
-        level = 0
+        pending = {i: self._ik_order(steps) for i, steps in pending.items()}
+        level, retry = 0, {}
         while True:
             members = [(i, steps[level]) for i, steps in pending.items()
                        if drafts[i].failure is None and level < len(steps)]
             if not members:
-                return
+                break
             targets = torch.as_tensor(np.stack([self.base_inverse @ step.target for _, step in members]),
                                       dtype=self.robot.dtype, device=self.robot.device)
             seeds = torch.stack([current[i] if step.q is None else step.q for i, step in members])
-            result = inverse_kinematics(self.robot, targets, frame=ik.frame, q_seed=seeds, n_seeds=ik.n_seeds,
+            result = inverse_kinematics(self._ik_robot, targets, frame=ik.frame, q_seed=seeds, n_seeds=ik.n_seeds,
                                         position_tolerance=ik.position_tolerance, rotation_tolerance=ik.rotation_tolerance,
                                         max_iterations=ik.max_iterations, seed=ik.seed + level)
             for j, (i, step) in enumerate(members):
                 if bool(result.success[j]):
-                    step.q = current[i] = result.q[j]
+                    step.q = result.q[j]
+                    if not step.optional:
+                        current[i] = step.q
+                    continue
+                if step.optional:  # a transit out of reach: try the next one, else go straight to the pre-pose
+                    if step.candidate + 1 < len(self._transit_candidates(drafts[i], step)):
+                        step.candidate += 1
+                        step.target = self._transit_target(drafts[i], step)
+                        retry[i] = [step]
+                    else:
+                        self._drop_transit(drafts[i], step)
                     continue
                 position_error, rotation_error = float(result.position_error[j]), float(result.rotation_error[j])
                 xyz = ", ".join(f"{v:.3f}" for v in step.target[:3, 3])
@@ -763,6 +808,153 @@ class GeometricQuery:
                     waypoint=step.name, pose=step.target, position_error=position_error, rotation_error=rotation_error)
                 logger.debug("pruned %s", drafts[i].failure)
             level += 1
+        for i, (transit,) in retry.items():  # IK starts from where the move starts (the transit is there)
+            steps = drafts[i].steps
+            transit.q = next((s.q for s in reversed(steps[:steps.index(transit)]) if s.q is not None), drafts[i].robot.q)
+        if retry:
+            self._solve_waypoints(drafts, retry)
+
+    @staticmethod
+    def _ik_order(steps: list[_Step]) -> list[_Step]:
+        """The steps with each transit moved after the pre-pose it precedes (when that is solved too)."""
+        ordered = []
+        for step in steps:
+            if step.optional and any(other.transit is step for other in steps):
+                continue
+            ordered.append(step)
+            if step.transit is not None and step.transit in steps:
+                ordered.append(step.transit)
+        return ordered
+
+    # -- transits and clearance ------------------------------------------------------------------
+    def _wants_transit(self, draft: _Draft, step: _Step) -> bool:
+        """Whether a transfer move needs a transit by the rules of ``TransitConfig`` (the approach axis's
+        elevation changes by more than ``min_turn``, e.g. a top grasp to a level gripper, or the TCP travels
+        farther than ``min_distance``)."""
+        config = self.config.transit
+        if config is None or step.target is None:
+            return False
+        index = draft.steps.index(step)
+        start = next((s.target for s in reversed(draft.steps[:index]) if s.target is not None), draft.tcp)
+        if abs(elevation(start) - elevation(step.target)) > config.min_turn:
+            return True
+        distance = float(np.linalg.norm(step.target[:2, 3] - start[:2, 3]))
+        return config.min_distance is not None and distance > config.min_distance
+
+    def _transit_candidates(self, draft: _Draft, transit: _Step) -> list[np.ndarray]:
+        """Where a transit may go, in order of preference: the pre-pose raised by ``transit.rise`` (travel,
+        then turn and lower onto it), else the start position with the pre-pose's orientation (turn where
+        the move starts, lifted off its contact, then travel): a level gripper raised over a box near the
+        base folds the arm beyond its elbow limit."""
+        pre = next(s for s in draft.steps if s.transit is transit).target
+        return [translated(pre, self.config.transit.rise * Z), transform(pre[:3, :3], transit.start_pose[:3, 3])]
+
+    def _transit_target(self, draft: _Draft, transit: _Step) -> np.ndarray:
+        return self._transit_candidates(draft, transit)[transit.candidate]
+
+    def _insert_transit(self, draft: _Draft, step: _Step) -> _Step:
+        """Put a transit before the transfer ``step``: it takes the step's timing, mode and finger command and
+        the step becomes the descent onto its pre-pose."""
+        config = self.config.transit
+        index = draft.steps.index(step)
+        start = next((s.target for s in reversed(draft.steps[:index]) if s.target is not None), draft.tcp)
+        transit = _Step("transit", step.mode, step.N, step.dt, step.gripper_width, None,
+                        nominal=step.nominal, checked=True, optional=True, start_pose=start)
+        step.N, step.dt = self._knots(config.descent_duration, True, round)
+        step.nominal = (step.N, step.dt)
+        step.transit = transit
+        draft.steps.insert(index, transit)
+        transit.target = self._transit_target(draft, transit)
+        return transit
+
+    @staticmethod
+    def _drop_transit(draft: _Draft, transit: _Step) -> None:
+        """Remove an unreachable transit; the move it preceded gets its timing back."""
+        step = next(s for s in draft.steps if s.transit is transit)
+        step.N, step.dt = transit.N, transit.dt
+        step.nominal = transit.nominal
+        step.transit, step.transit_dropped = None, True
+        draft.steps.remove(transit)
+        logger.debug("%s: transit out of reach, dropped", draft.action.name)
+
+    def _clear_paths(self, drafts: list[_Draft]) -> None:
+        """Give a transit to every transfer move whose path fails the clearance check, and solve it."""
+        if self.config.transit is None:
+            return
+        pending = {}
+        for i, (step, *_rest) in self._clearance_violations(drafts).items():
+            if step.transfer and step.transit is None and not step.transit_dropped and step.target is not None:
+                draft = drafts[i]
+                transit = self._insert_transit(draft, step)
+                transit.q = step.q  # IK starts from the pre-pose's solution (same orientation)
+                moved = draft.sync() if draft.sync is not None else []  # re-timed: belt targets move
+                pending[i] = [s for s in draft.steps if s is transit or s in moved]
+        if pending:
+            self._solve_waypoints(drafts, pending)
+
+    def _check_clearance(self, drafts: list[_Draft]) -> None:
+        """Prune the children whose transfer moves still pass too close to a surface or a box."""
+        margin = self.config.clearance.margin if self.config.clearance is not None else 0.0
+        for i, (step, gap, obstacle, point, part) in self._clearance_violations(drafts).items():
+            xyz = ", ".join(f"{v:.3f}" for v in point)
+            drafts[i].fail(
+                f"the {step.mode} move to waypoint {step.name!r} passes {part} {gap * 1000:.0f} mm above {obstacle} "
+                f"at world ({xyz}) (clearance margin {margin * 1000:.0f} mm, straight joint-space path)",
+                waypoint=step.name, pose=step.target)
+            logger.debug("pruned %s", drafts[i].failure)
+
+    def _clearance_violations(self, drafts: list[_Draft]) -> dict[int, tuple]:
+        """Per draft with a violation: (step, clearance, obstacle, world point, 'the gripper' | box name) of its
+        worst checked move, sampled along the straight joint-space path from the previous waypoint."""
+        config = self.config.clearance
+        if config is None:
+            return {}
+        rows, paths = [], []
+        s = torch.linspace(0.0, 1.0, config.samples, dtype=self.robot.dtype, device=self.robot.device)[:, None]
+        for i, draft in enumerate(drafts):
+            if draft.failure is not None:
+                continue
+            q, t = draft.robot.q, draft.robot.time
+            for step in draft.steps:
+                if step.q is not None and step.checked:
+                    rows.append((i, step, t, t + step.duration))
+                    paths.append(q + s * (step.q - q))
+                if step.q is not None:
+                    q = step.q
+                t += step.duration
+        if not rows:
+            return {}
+        tcp = self.tcp_pose(torch.cat(paths)).reshape(len(rows), config.samples, 4, 4)
+        lo, hi = np.asarray(config.gripper_min), np.asarray(config.gripper_max)
+        hull = box_corners(hi - lo) + (hi + lo) / 2  # [8, 3] in the TCP frame
+        worst: dict[int, tuple] = {}
+        for (i, step, t0, t1), poses in zip(rows, tcp):
+            draft = drafts[i]
+            held = draft.world.held if step.mode == "hold" else None
+            parts = [("the gripper", hull)]
+            if held is not None:
+                parts.append((held.name, box_corners(self.scene.box(held.name).size, held.grasp)))
+            obstacles = self._obstacles(draft, t0, t1, exclude={draft.action.box, held.name if held else None})
+            for part, local in parts:
+                points = (poses[:, None, :3, :3] @ local[None, :, :, None])[..., 0] + poses[:, None, :3, 3]
+                gap, index, obstacle = lowest_clearance(points.reshape(-1, 3), obstacles)
+                if gap < config.margin and (i not in worst or gap < worst[i][1]):
+                    worst[i] = (step, gap, obstacle, points.reshape(-1, 3)[index], part)
+        return worst
+
+    def _obstacles(self, draft: _Draft, t0: float, t1: float, exclude) -> list[tuple]:
+        """What a transfer move must clear: table tops, the belt, bin rims, and every other box's top where
+        it is at the move's start and end (belt boxes move)."""
+        obstacles = [(s.name, s.centre, np.array(s.size) / 2, s.yaw, s.top_z) for s in self.scene.surfaces()]
+        obstacles += [(b.name, b.centre, np.array(b.size[:2]) / 2, b.yaw, b.rim_z) for b in self.scene.bins]
+        for name, placement in draft.world.boxes.items():
+            if name in exclude or placement.where == "gripper":
+                continue
+            size = self.scene.box(name).size
+            for t in ((t0, t1) if placement.moving else (t0,)):
+                pose = placement.pose_at(t)
+                obstacles.append((name, pose[:2, 3], np.array(size[:2]) / 2, yaw_of(pose[:3, :3]), pose[2, 3] + size[2] / 2))
+        return obstacles
 
     def _retime(self, drafts: list[_Draft]) -> None:
         """Stretch the free and hold motions that the IK solutions make too fast, then re-time what depends
