@@ -11,6 +11,8 @@ sydebo with the paper's (reg0 = 1, ``--reg-init`` to change it).
 (a) B = 1: wall time per solve, sydebo / Crocoddyl (target <= 3).
 (b) B = 64 different goals: problems per second, sydebo batched / Crocoddyl one after another
     (target >= 1, aim 3).
+(a) and (b) also time sydebo with the first-stage RK4 linearisation (``ArmModel(jacobians="first")``,
+    derivatives at the knot only; the rollout and line search stay exact), an option, not the default.
 (c) scaling: sydebo wall time for N in {100, 200, 400} x B in {1, 8, 64, 256}, up to
     ``--scaling-max-knots`` knots in one batch (B * N), with Crocoddyl's sequential time alongside.
 (d) contact modes (``--contact-batches``, ``--only-contact`` skips a-c): hold, push and throw
@@ -35,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sydebo.robot import load_robot  # noqa: E402
 from sydebo.to import DDPOptions, OCProblem, solve_ddp  # noqa: E402
+from sydebo.to.models import ArmModel  # noqa: E402
 from tests.to.oracles import crocoddyl_fddp, crocoddyl_reach  # noqa: E402
 
 START = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 0.8, 0.0])
@@ -63,17 +66,32 @@ def interleaved(fns, repeats: int) -> list[tuple[float, object]]:
     return list(zip(best, outs))
 
 
-def ours(robot, x_goals, N, options, device):
+def ours(robot, x_goals, N, options, device, jacobians="exact"):
+    """The reach problem and a solve closure; ``jacobians="first"`` swaps in the first-stage RK4
+    linearisation (``ArmModel(jacobians="first")``: the same dynamics, a cheaper search direction)."""
     x0 = torch.tensor(np.r_[START, np.zeros(7)], dtype=torch.float64, device=device)
     problem = OCProblem(robot, x0, torch.tensor(x_goals, dtype=torch.float64, device=device), N, DT)
+    if jacobians != "exact":
+        problem.model = ArmModel(robot, "rk4", jacobians=jacobians)
     return problem, (lambda: solve_ddp(problem, options))
 
 
+CROCODDYL_THREADS = 1  # set by --threads: Crocoddyl gets as many threads as torch
+
+
 def crocoddyl_problems(robot, problem, x_goals, N):
-    """One Crocoddyl shooting problem per goal, with ``problem``'s weights (built outside the timing)."""
+    """One Crocoddyl shooting problem per goal, with ``problem``'s weights (built outside the timing).
+
+    Crocoddyl parallelises calc/calcDiff over knots with OpenMP (``nthreads``, 2 by default on this
+    2-core machine); it is given ``--threads`` threads like torch. With 2 threads on the shared VM it
+    was about 2x slower than with one (98 against 43-58 ms per solve, interleaved).
+    """
     Q, R, Qf = (W[0].diagonal().cpu().numpy() for W in (problem.cost.Q, problem.cost.R, problem.cost.Qf))
     x0 = np.r_[START, np.zeros(7)]
-    return [crocoddyl_reach(robot.urdf_path, x0, g, N, DT, Q, R, Qf) for g in x_goals]
+    shootings = [crocoddyl_reach(robot.urdf_path, x0, g, N, DT, Q, R, Qf) for g in x_goals]
+    for shooting in shootings:
+        shooting.nthreads = CROCODDYL_THREADS
+    return shootings
 
 
 def crocoddyl_sequential(shootings, tol_fun):
@@ -91,7 +109,7 @@ def crocoddyl_cost(problem, solutions) -> torch.Tensor:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (Crocoddyl is single-threaded)")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads, and Crocoddyl's nthreads")
     parser.add_argument("--reg-init", type=float, default=1.0, help="sydebo's initial regulariser (paper: 1)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--scaling-max-knots", type=int, default=26000)
@@ -101,12 +119,14 @@ def main():
     parser.add_argument("--only-contact", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    global CROCODDYL_THREADS
+    CROCODDYL_THREADS = args.threads
     robot = load_robot("iiwa7")
     if args.device != "cpu":
         robot = robot.to(device=args.device)
     options = DDPOptions(reg_init=args.reg_init)
     device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else f"CPU, {args.threads} torch thread(s)"
-    print(f"# bench_to: {device_name}; torch {torch.__version__}; reg_init {args.reg_init}")
+    print(f"# bench_to: {device_name}; Crocoddyl nthreads {CROCODDYL_THREADS}; torch {torch.__version__}; reg_init {args.reg_init}")
     if not args.only_contact:
         free_motion(robot, args, options)
     if args.contact_batches:
@@ -157,35 +177,44 @@ def free_motion(robot, args, options):
     # (a) B = 1.
     goal = goals(1)
     problem, solve = ours(robot, goal, 100, options, args.device)
+    _, solve_first = ours(robot, goal, 100, options, args.device, jacobians="first")
     shootings = crocoddyl_problems(robot, problem, goal, 100)
-    (t_ours, result), (t_croc, solutions) = interleaved(
-        [solve, lambda: crocoddyl_sequential(shootings, options.tol_fun)], args.repeats)
+    (t_ours, result), (t_first, first), (t_croc, solutions) = interleaved(
+        [solve, solve_first, lambda: crocoddyl_sequential(shootings, options.tol_fun)], args.repeats)
     J_croc, it_croc = crocoddyl_cost(problem, solutions), [s[2] for s in solutions]
     print("\n## (a) B = 1, N = 100")
     print("| solver | wall time (ms) | iterations | J | status |")
     print("|---|---|---|---|---|")
     print(f"| sydebo DDP | {1e3 * t_ours:.1f} | {result.iterations.item()} | {result.cost.item():.2f} | {result.status[0]} |")
+    print(f"| sydebo DDP, first-stage Jacobians | {1e3 * t_first:.1f} | {first.iterations.item()} | {first.cost.item():.2f} | {first.status[0]} |")
     print(f"| Crocoddyl FDDP | {1e3 * t_croc:.1f} | {it_croc[0]} | {J_croc.item():.2f} | |")
-    print(f"ratio sydebo / Crocoddyl wall time: {t_ours / t_croc:.2f} (target <= 3)")
+    print(f"ratio sydebo / Crocoddyl wall time: {t_ours / t_croc:.2f} (target <= 3); first-stage Jacobians {t_first / t_croc:.2f}")
     phases = ", ".join(f"{k} {1e3 * v / max(result.iterations.item(), 1):.1f}" for k, v in result.timings.items())
     print(f"sydebo per-iteration phases (ms): {phases}")
 
     # (b) B = 64 different goals.
     goal = goals(64, seed=1)
     problem, solve = ours(robot, goal, 100, options, args.device)
+    _, solve_first = ours(robot, goal, 100, options, args.device, jacobians="first")
     shootings = crocoddyl_problems(robot, problem, goal, 100)
-    (t_ours, result), (t_croc, solutions) = interleaved(
-        [solve, lambda: crocoddyl_sequential(shootings, options.tol_fun)], max(1, args.repeats - 1))
+    (t_ours, result), (t_first, first), (t_croc, solutions) = interleaved(
+        [solve, solve_first, lambda: crocoddyl_sequential(shootings, options.tol_fun)], max(1, args.repeats - 1))
     J_croc, it_croc = crocoddyl_cost(problem, solutions), [s[2] for s in solutions]
     gap = (result.cost.cpu() - J_croc) / J_croc
+    gap_first = (first.cost.cpu() - J_croc) / J_croc
     print("\n## (b) B = 64 different goals, N = 100")
     print("| solver | total (s) | problems/s | iterations (median, max) |")
     print("|---|---|---|---|")
     print(f"| sydebo DDP, batched | {t_ours:.2f} | {64 / t_ours:.1f} | {int(result.iterations.median())}, {int(result.iterations.max())} |")
+    print(f"| sydebo DDP, batched, first-stage Jacobians | {t_first:.2f} | {64 / t_first:.1f} | "
+          f"{int(first.iterations.median())}, {int(first.iterations.max())} |")
     print(f"| Crocoddyl FDDP, sequential | {t_croc:.2f} | {64 / t_croc:.1f} | {int(np.median(it_croc))}, {max(it_croc)} |")
-    print(f"throughput ratio sydebo / Crocoddyl: {t_croc / t_ours:.2f} (target >= 1, aim 3)")
-    print(f"converged: {sum(s == 'converged' for s in result.status)}/64; "
-          f"(J_sydebo - J_Crocoddyl) / J_Crocoddyl: median {gap.median():.2e}, max {gap.max():.2e}")
+    print(f"throughput ratio sydebo / Crocoddyl: {t_croc / t_ours:.2f} (target >= 1, aim 3); first-stage Jacobians {t_croc / t_first:.2f}")
+    print(f"converged: {sum(s == 'converged' for s in result.status)}/64 (first-stage: {sum(s == 'converged' for s in first.status)}/64); "
+          f"(J_sydebo - J_Crocoddyl) / J_Crocoddyl: median {gap.median():.2e}, max {gap.max():.2e} "
+          f"(first-stage: median {gap_first.median():.2e}, max {gap_first.max():.2e})")
+    phases = ", ".join(f"{k} {1e3 * v / max(int(result.iterations.max()), 1):.0f}" for k, v in result.timings.items())
+    print(f"sydebo per-iteration phases (ms): {phases}")
 
     # (c) scaling.
     print(f"\n## (c) scaling (sydebo batched vs Crocoddyl sequential; batches over {args.scaling_max_knots} knots skipped)")

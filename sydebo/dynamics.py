@@ -77,9 +77,11 @@ def _rows(columns: torch.Tensor, batch: torch.Size, *trailing: int) -> torch.Ten
 
 # Working sets beyond the 2 MB per-core L2 cache slow every pass over memory, so large batches are
 # processed in slices (measured on the 2-core CPU: forward dynamics at B = 8192 1.8 us/state in
-# slices of 4096 against 2.4 us whole; derivatives 12 us in slices of 2048 against 19.6 us).
+# slices of 4096 against 2.4 us whole; derivatives 12 us in slices of 2048 against 19.6 us; after
+# the derivative recursion's [18, 6] transforms, whose [18, 14, M] products are the largest
+# temporaries, 15-17 us in slices of 512-1024 against 19-22 us in 2048, CPU time, interleaved).
 FORWARD_CHUNK = 4096
-DERIVATIVE_CHUNK = 2048
+DERIVATIVE_CHUNK = 1024
 
 
 def _in_chunks(function, size: int, *columns: torch.Tensor):
@@ -96,19 +98,61 @@ def _in_chunks(function, size: int, *columns: torch.Tensor):
 # All internal functions below are batch-last: q, qd, qdd, tau are [n, M]; spatial vectors [6, M].
 
 
+# A joint's transforms are affine in (cos q, sin q): X(q) m = cos q A m + sin q B m + C m for the
+# motion transform and likewise for the force transform X(q)^T, so each is one product with a
+# constant [18, 6] = [A; B; C] and two multiply-adds (in place on the product): about 35 % less
+# time than ``spatial``'s two-step form (product, rotation of the rows, a select, and for forces a
+# second product) on the derivatives' [6, 14, M] tangents. The matrices are read off the
+# ``spatial`` transforms, so the maths is theirs.
+_AFFINE: dict[int, tuple] = {}
+
+
+def _affine(k):
+    """Per-joint [18, 6] motion and force transform matrices of the constants ``k`` (cached)."""
+    cached = _AFFINE.get(id(k))
+    if cached is not None and cached[0] is k:
+        return cached[1], cached[2]
+    with torch.inference_mode(False), torch.no_grad():
+        eye = torch.eye(6, dtype=k.motion.dtype, device=k.motion.device)
+
+        def stacked(transform):
+            values = [transform(torch.tensor([c], dtype=eye.dtype, device=eye.device),
+                                torch.tensor([s], dtype=eye.dtype, device=eye.device)) for c, s in ((1, 0), (0, 1), (0, 0))]
+            return torch.cat((values[0] - values[2], values[1] - values[2], values[2]))
+
+        n = len(k.parents)
+        motion = [stacked(lambda c, s: joint_transform(k.motion[i], eye, c, s)) for i in range(n)]
+        force = [stacked(lambda c, s: joint_force_transform(k, i, eye, c, s)) for i in range(n)]
+    _AFFINE[id(k)] = (k, motion, force)
+    return motion, force
+
+
+def _transform(matrices: torch.Tensor, vectors: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """cos A v + sin B v + C v for matrices = [A; B; C] ([18, 6]) and vectors [6, ..., M]."""
+    shape = vectors.shape
+    parts = (matrices @ vectors.reshape(6, -1)).reshape(3, *shape)
+    # The first update out of place: it broadcasts (gravity [6, 1]; vmap's batched cos). Under
+    # torch.func transforms both are (in-place updates there take a slow per-sample fallback).
+    moved = torch.addcmul(parts[2], parts[0], cos)
+    if torch._C._functorch.is_functorch_wrapped_tensor(moved):
+        return torch.addcmul(moved, parts[1], sin)
+    return moved.addcmul_(parts[1], sin)
+
+
 def _forward_pass(k, cos, sin, qd, qdd):
     """RNEA's forward sweep: body velocities v_i, forces f_i, and X_i a_parent (the transported
     acceleration). ``qdd=None`` means zero joint accelerations (the bias forces)."""
     velocities, forces, transported = [], [], []
     accelerations = []
+    motion, _ = _affine(k)
     for i, parent in enumerate(k.parents):
         c, s = cos[i], sin[i]
         if parent < 0:
-            xa = joint_transform(k.motion[i], k.gravity_acceleration, c, s)
+            xa = _transform(motion[i], k.gravity_acceleration, c, s)
             v = k.unit_z * qd[i]
         else:
-            xa = joint_transform(k.motion[i], accelerations[parent], c, s)
-            v = joint_transform(k.motion[i], velocities[parent], c, s) + k.unit_z * qd[i]
+            xa = _transform(motion[i], accelerations[parent], c, s)
+            v = _transform(motion[i], velocities[parent], c, s) + k.unit_z * qd[i]
         # a_i = X a_p + S qdd_i + v_i x S qd_i, and v x S = -(S x v)
         a = xa - (k.z_cross @ v) * qd[i]
         if qdd is not None:
@@ -124,10 +168,11 @@ def _forward_pass(k, cos, sin, qd, qdd):
 def _backward_pass(k, cos, sin, forces) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """Accumulate body forces toward the base: tau_i = S^T f_i. Returns tau [n, M] and subtree forces."""
     forces = list(forces)
+    _, force = _affine(k)
     for i in reversed(range(len(k.parents))):
         parent = k.parents[i]
         if parent >= 0:
-            forces[parent] = forces[parent] + joint_force_transform(k, i, forces[i], cos[i], sin[i])
+            forces[parent] = forces[parent] + _transform(force[i], forces[i], cos[i], sin[i])
     return torch.stack([f[2] for f in forces]), forces
 
 
@@ -180,7 +225,7 @@ def _mass_matrix(k, cos, sin) -> list[list[torch.Tensor | None]]:
             entries[j][col] = entries[col][j] = forces[2, col_index]
         parent = k.parents[i]
         if parent >= 0:
-            moved = joint_force_transform(k, i, forces, cos[i], sin[i])
+            moved = _transform(_affine(k)[1][i], forces, cos[i], sin[i])
             if carried[parent] is None:
                 carried[parent] = (cols, moved)
             else:
@@ -474,6 +519,26 @@ def _aba(k: ABAConstants, w: _ABAWorkspace) -> None:
         w.a_axis[i].add_(w.qdd_rows[i])
 
 
+_DIRECTIONS: dict[tuple, list] = {}
+
+
+def _directions(k, device) -> list:
+    """Per body, the tangent directions of its ancestors (2j for q_j, 2j+1 for qd_j): a slice where
+    they are contiguous (a chain), else an index tensor (cached)."""
+    key = (k.parents, device)
+    cached = _DIRECTIONS.get(key)
+    if cached is None:
+        cached = []
+        for ancestors in k.ancestors:
+            directions = [d for j in ancestors for d in (2 * j, 2 * j + 1)]
+            if directions == list(range(directions[0], directions[-1] + 1)):
+                cached.append(slice(directions[0], directions[-1] + 1))
+            else:
+                cached.append(torch.tensor(directions, device=device))
+        _DIRECTIONS[key] = cached
+    return cached
+
+
 def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
     """Partials of RNEA, d tau/dq and d tau/dqd, each [n (torque), n (direction), M].
 
@@ -483,6 +548,7 @@ def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
     """
     n = len(k.parents)
     cos, sin = torch.cos(q), torch.sin(q)
+    motion, force = _affine(k)
     velocities, forces, transported = _forward_pass(k, cos, sin, qd, qdd)
     d_vel: list[torch.Tensor] = [None] * n
     d_acc: list[torch.Tensor] = [None] * n
@@ -497,35 +563,45 @@ def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
         if parent < 0:
             dv, da = new_v, new_a
         else:
-            dv = torch.cat((joint_transform(k.motion[i], d_vel[parent], c, s), new_v), 1)
-            da = torch.cat((joint_transform(k.motion[i], d_acc[parent], c, s), new_a), 1)
+            dv = torch.cat((_transform(motion[i], d_vel[parent], c, s), new_v), 1)
+            da = torch.cat((_transform(motion[i], d_acc[parent], c, s), new_a), 1)
         da = da - (k.z_cross @ dv.reshape(6, -1)).reshape(dv.shape) * qd[i]
         inertia = k.inertia[i]
         i_dv = (inertia @ dv.reshape(6, -1)).reshape(dv.shape)
-        df = ((inertia @ da.reshape(6, -1)).reshape(da.shape) + cross_force(k, dv, (inertia @ v)[:, None])
-              + cross_force(k, v[:, None], i_dv))
+        # d(v x* I v) = dv x* (I v) + v x* (I dv): cross_force's products of both terms summed
+        # before its one signed-sum product (it is bilinear).
+        shape = (18, *dv.shape[1:])
+        products = torch.addcmul((k.cross_left @ dv.reshape(6, -1)).reshape(shape) * (k.cross_right @ (inertia @ v))[:, None],
+                                 (k.cross_left @ v)[:, None], (k.cross_right @ i_dv.reshape(6, -1)).reshape(shape))
+        df = torch.addmm((inertia @ da.reshape(6, -1)), k.cross_sum, products.reshape(18, -1)).reshape(da.shape)
         d_vel[i], d_acc[i] = dv, da
         own_force_tangents.append(df)
     _, subtree_forces = _backward_pass(k, cos, sin, forces)
-    directions = [torch.tensor([d for j in k.ancestors[i] for d in (2 * j, 2 * j + 1)], device=q.device)
-                  for i in range(n)]
+    directions = _directions(k, q.device)
     incoming: list[torch.Tensor | None] = [None] * n
     d_tau = []
     for i in reversed(range(n)):
-        own = own_force_tangents[i]
+        own, where = own_force_tangents[i], directions[i]
         if incoming[i] is None:
-            total = own.new_zeros(6, 2 * n, own.shape[-1]).index_add(1, directions[i], own)
+            total = own.new_zeros(6, 2 * n, own.shape[-1])
+            total[:, where] = own
+        elif isinstance(where, slice):
+            total = incoming[i]
+            total[:, where] += own  # incoming[i] is this function's own sum: updated in place
         else:
-            total = incoming[i].index_add(1, directions[i], own)
+            total = incoming[i].index_add(1, where, own)
         d_tau.append(total[2])
         parent = k.parents[i]
         if parent >= 0:
             c, s = cos[i], sin[i]
-            moved = joint_force_transform(k, i, total, c, s)
+            moved = _transform(force[i], total, c, s)
             # d(X^T f_i)/dq_i = X^T (S x* f_i)
-            turn = joint_force_transform(k, i, k.z_cross @ subtree_forces[i], c, s)
-            moved = moved.index_add(1, directions[i][-2:-1], turn[:, None])
-            incoming[parent] = moved if incoming[parent] is None else incoming[parent] + moved
+            turn = _transform(force[i], k.z_cross @ subtree_forces[i], c, s)
+            moved[:, 2 * i] += turn
+            if incoming[parent] is None:
+                incoming[parent] = moved
+            else:
+                incoming[parent] += moved
     d_tau = torch.stack(d_tau[::-1])  # [n, 2n, M]
     return d_tau[:, 0::2], d_tau[:, 1::2]
 
@@ -602,17 +678,50 @@ def _stage_jacobian(k, x: torch.Tensor, u: torch.Tensor):
     return torch.cat((x[n:], qdd)), torch.cat((d_q, d_qd, d_tau), 1).permute(2, 0, 1)
 
 
-def _apply_a_c(bottom: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """A_c @ y for A_c = [[0, I], [dqdd/dq, dqdd/dqd]], y [M, 2n, k] (the top rows are y's velocity rows)."""
-    n = bottom.shape[1]
-    return torch.cat((y[:, n:], bottom[:, :, : 2 * n] @ y), 1)
+# The RK4 Jacobian compositions run in scaled coordinates: with S = diag(I, h I, h I) on (q, qd, u),
+# a stage matrix h [A_c | B_c; 0 0] becomes S (h [A_c | B_c]) S^-1 = [[0, I, 0], [h^2 P, h V, h M^-1]]
+# (P = dqdd/dq, V = dqdd/dqd): its velocity rows are constant, so each stage product is two small
+# batched matrix products on [M, n, 3n] halves and every coefficient is a scalar. The result is
+# unscaled once at the end. Measured on the 2-core CPU (docs/dynamics.md) against the direct
+# [M, 2n, 3n] composition with concatenations.
 
 
-def _with_control_rows(bottom: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
-    """stage + [0 | B_c]: adds d xdot/du (zero velocity rows, M^-1 in the acceleration rows)."""
-    n = bottom.shape[1]
-    control = torch.cat((torch.zeros_like(bottom[:, :, 2 * n :]), bottom[:, :, 2 * n :]), 1)
-    return stage + torch.cat((torch.zeros_like(stage[:, :, : 2 * n]), control), -1)
+def _scaled_bottom(k, x: torch.Tensor, u: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
+    """[h^2 dqdd/dq, h dqdd/dqd, h M^-1] batch-first, [M, n, 3n] contiguous, at the states x [2n, M]."""
+    n, batch = u.shape
+    h = dt[None]
+    count = max(1, -(-batch // DERIVATIVE_CHUNK))  # even slices of at most DERIVATIVE_CHUNK states
+    bounds = [batch * j // count for j in range(count + 1)]
+    pieces = [_scaled_partials_slice(k, x[:n, a:b], x[n:, a:b], u[:, a:b], h[:, a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+    return pieces[0].contiguous() if len(pieces) == 1 else torch.cat(pieces, 0)
+
+
+def _scaled_partials_slice(k, q, qd, tau, h):
+    """One slice of ``_scaled_bottom``, batch-last inputs, h [1, M]: the scales are folded into the
+    right-hand sides of the solve, so that the result comes out scaled (batch-first for LAPACK's)."""
+    n = q.shape[0]
+    qdd, factor = _forward_dynamics(k, q, qd, tau)
+    d_q, d_qd = _rnea_partials(k, q, qd, qdd)
+    eye = torch.eye(n, dtype=q.dtype, device=q.device)[..., None]
+    rhs = torch.cat((d_q * (-h * h), d_qd * -h, eye * h), 1)  # [n, 3n, M]
+    if factor.lapack:
+        return torch.cholesky_solve(rhs.permute(2, 0, 1), factor.factor)
+    return _cholesky_solve(factor.factor, rhs).permute(2, 0, 1)
+
+
+def _scaled_stage(g: torch.Tensor, top: torch.Tensor, bottom: torch.Tensor) -> torch.Tensor:
+    """Acceleration rows of [[0, I, 0], g] @ [top; bottom; 0 0 I] (the velocity rows are ``bottom``)."""
+    n = g.shape[1]
+    rows = torch.baddbmm(torch.bmm(g[..., :n], top), g[..., n : 2 * n], bottom)
+    rows[..., 2 * n :] += g[..., 2 * n :]
+    return rows
+
+
+def _unscaled(top: torch.Tensor, bottom: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
+    """S^-1 [top; bottom] S for the scaled top (q) and bottom (qd) rows: [M, 2n, 3n]."""
+    n = top.shape[1]
+    h = dt[:, None, None]
+    return torch.cat((torch.cat((top[..., :n], top[..., n:] * h), -1), torch.cat((bottom[..., :n] / h, bottom[..., n:]), -1)), 1)
 
 
 STACKED_STAGES_MAX_BATCH = 2048  # states; above it one call per stage is faster (memory traffic)
@@ -642,16 +751,15 @@ def rk4_jacobians(robot: RobotModel, x, u, dt, stages: str = "exact") -> tuple[t
         raise ValueError(f"stages must be 'exact' or 'first', got {stages!r}")
     batch, x, u, dt = _state_and_control(robot, x, u, dt)
     k = constants(robot)
-    nx, nu = robot.nx, robot.nu
-    h = dt[:, None, None]
-    identity = torch.eye(nx, nx + nu, dtype=x.dtype, device=x.device).expand(x.shape[1], nx, nx + nu)
+    n, nx, nu = robot.nq, robot.nx, robot.nu
+    eye = torch.eye(nx, nx + nu, dtype=x.dtype, device=x.device)
+    eye_top, eye_bottom = eye[:n].expand(x.shape[1], n, nx + nu), eye[n:].expand(x.shape[1], n, nx + nu)
     if stages == "first":
-        _, bottom1 = _stage_jacobian(k, x, u)
-        # Horner: I + hA(I + hA/2 (I + hA/3 (I + hA/4))) on [I | 0], plus the control columns.
-        jac = identity
-        for order in (4, 3, 2):
-            jac = identity + (h / order) * _with_control_rows(bottom1, _apply_a_c(bottom1, jac))
-        jac = identity + h * _with_control_rows(bottom1, _apply_a_c(bottom1, jac))
+        g = _scaled_bottom(k, x, u, dt)
+        # Horner, Y <- I + c (S h A~ S^-1) Y for c = 1/4, 1/3, 1/2, 1, from Y = I (rows q: top, qd: bottom).
+        top, bottom = eye_top, eye_bottom
+        for c in (0.25, 1 / 3, 0.5, 1.0):
+            top, bottom = torch.add(eye_top, bottom, alpha=c), torch.add(eye_bottom, _scaled_stage(g, top, bottom), alpha=c)
     else:
         # The stage states need only forward dynamics; their derivatives are then evaluated in one
         # call over 4M states while M is small enough for per-call overhead to dominate.
@@ -660,14 +768,26 @@ def rk4_jacobians(robot: RobotModel, x, u, dt, stages: str = "exact") -> tuple[t
         k3 = _state_derivative(robot, x + 0.5 * dt * k2, u)
         states = (x, x + 0.5 * dt * k1, x + 0.5 * dt * k2, x + dt * k3)
         if x.shape[1] <= STACKED_STAGES_MAX_BATCH:
-            bottom1, bottom2, bottom3, bottom4 = _stage_jacobian(k, torch.cat(states, 1), u.repeat(1, 4))[1].chunk(4)
+            gs = _scaled_bottom(k, torch.cat(states, 1), u.repeat(1, 4), dt.repeat(4)).chunk(4)
         else:
-            bottom1, bottom2, bottom3, bottom4 = (_stage_jacobian(k, state, u)[1] for state in states)
-        dk1 = _with_control_rows(bottom1, _apply_a_c(bottom1, identity))
-        dk2 = _with_control_rows(bottom2, _apply_a_c(bottom2, identity + 0.5 * h * dk1))
-        dk3 = _with_control_rows(bottom3, _apply_a_c(bottom3, identity + 0.5 * h * dk2))
-        dk4 = _with_control_rows(bottom4, _apply_a_c(bottom4, identity + h * dk3))
-        jac = identity + h / 6 * (dk1 + 2 * dk2 + 2 * dk3 + dk4)
+            gs = [_scaled_bottom(k, state, u, dt) for state in states]
+        # h dk_j = (S h A~_j S^-1)(I + a_j h dk_{j-1}) in scaled coordinates, a = 0, 1/2, 1/2, 1;
+        # the Jacobian is I + (h dk_1 + 2 h dk_2 + 2 h dk_3 + h dk_4) / 6.
+        top, bottom = eye_top, eye_bottom
+        sum_top = sum_bottom = None
+        for j, g in enumerate(gs):
+            stage_top, stage_bottom = bottom, _scaled_stage(g, top, bottom)
+            weight = 1 / 6 if j in (0, 3) else 1 / 3
+            if sum_top is None:
+                sum_top, sum_bottom = torch.add(eye_top, stage_top, alpha=weight), torch.add(eye_bottom, stage_bottom, alpha=weight)
+            else:
+                sum_top = sum_top.add(stage_top, alpha=weight)
+                sum_bottom = sum_bottom.add(stage_bottom, alpha=weight)
+            if j < 3:
+                a = 1.0 if j == 2 else 0.5
+                top, bottom = torch.add(eye_top, stage_top, alpha=a), torch.add(eye_bottom, stage_bottom, alpha=a)
+        top, bottom = sum_top, sum_bottom
+    jac = _unscaled(top, bottom, dt)
     return jac[..., :nx].reshape(*batch, nx, nx), jac[..., nx:].reshape(*batch, nx, nu)
 
 

@@ -218,6 +218,53 @@ def test_first_stage_linearisation_is_second_order_accurate(robot):
         assert errors[1] < errors[0] / 3.5 and errors[2] < errors[1] / 3.5, (a_errors, b_errors)
 
 
+def _direct_rk4_jacobians(robot, x, u, dt, stages):
+    """The RK4 Jacobians composed directly on [2n, 3n] matrices from forward_dynamics_derivatives
+    (the reference for the scaled composition of ``rk4_jacobians``), per-state dt [M]."""
+    n = robot.nq
+    eye = torch.eye(2 * n, 3 * n, dtype=x.dtype)
+    h = dt[:, None, None]
+
+    def stage_matrix(state):  # [[0, I, 0], [dqdd/dq, dqdd/dqd, M^-1]] and xdot
+        qdd, d_q, d_qd, d_tau = dynamics.forward_dynamics_derivatives(robot, state[:, :n], state[:, n:], u)
+        top = torch.cat((torch.zeros(len(x), n, n, dtype=x.dtype), torch.eye(n, dtype=x.dtype).expand(len(x), n, n),
+                         torch.zeros(len(x), n, n, dtype=x.dtype)), -1)
+        return torch.cat((top, torch.cat((d_q, d_qd, d_tau), -1)), 1), torch.cat((state[:, n:], qdd), -1)
+
+    def apply(matrix, y):  # [A_c | B_c] [y; 0 0 I]
+        return matrix[..., : 2 * n] @ y + torch.cat((torch.zeros_like(matrix[..., : 2 * n]), matrix[..., 2 * n :]), -1)
+
+    if stages == "first":
+        matrix, _ = stage_matrix(x)
+        y = eye
+        for order in (4, 3, 2, 1):
+            y = eye + h / order * apply(matrix, y)
+        return y[..., : 2 * n], y[..., 2 * n :]
+    state, total, y, previous, previous_xdot = x, eye.clone(), eye, None, None
+    for j, (a, weight) in enumerate(((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0))):
+        if j:
+            state = x + a * dt[:, None] * previous_xdot
+            y = eye + a * h * previous
+        matrix, previous_xdot = stage_matrix(state)
+        previous = apply(matrix, y)
+        total = total + h / 6 * weight * previous
+    return total[..., : 2 * n], total[..., 2 * n :]
+
+
+@pytest.mark.parametrize("stages", ["exact", "first"])
+def test_scaled_rk4_composition_equals_the_direct_one(robot, random_states, monkeypatch, stages):
+    """rk4_jacobians composes in scaled coordinates (S = diag(I, dt I, dt I)) with the scales folded
+    into the M^-1 solve: equal to the direct composition, per-state dt, in one slice and in several."""
+    q, qd, _, tau = random_states
+    x = torch.cat([q, qd], -1)
+    dt = torch.linspace(0.003, 0.03, len(x), dtype=torch.float64)
+    expected_a, expected_b = _direct_rk4_jacobians(robot, x, tau, dt, stages)
+    for chunk in (dynamics.DERIVATIVE_CHUNK, 3):
+        monkeypatch.setattr(dynamics, "DERIVATIVE_CHUNK", chunk)
+        a, b = dynamics.rk4_jacobians(robot, x, tau, dt, stages=stages)
+        assert _relative_error(a, expected_a) < 1e-12 and _relative_error(b, expected_b) < 1e-12
+
+
 def test_euler_step_and_jacobians(robot, pin_model, pin_data, random_states):
     x, u = _states_and_controls(random_states)
     dt, step, n = 0.01, 1e-6, robot.nq

@@ -131,22 +131,25 @@ def _backward_pass(F, L, V, reg, nu):
     eye = torch.eye(nu, dtype=F.dtype, device=F.device)
     reg_eye = reg[:, None, None] * eye
     reg3 = reg[:, None, None]
-    gains = [None] * N
-    infos, multipliers = [], []
+    # Per knot: 2 products, 1 Cholesky, 1 solve, 2 value-update operations and the symmetrisation;
+    # the gains' sign and the multiplier estimates are applied to all knots after the loop. With
+    # s = (Q_uu + reg I)^-1 (Q_ux | Q_u) and (K | k) = -s: V~ = Q~_xx - (Q_ux - reg s | Q_u - reg s)^T s.
+    solutions, infos, values = [], [], []
     nx = V.shape[-1] - 1
     for k in range(N - 1, -1, -1):
-        multipliers.append(V[:, :nx, -1].abs().amax(-1))
+        values.append(V)
         Fk = F[:, k]
         Qt = torch.baddbmm(L[:, k], Fk.mT, torch.bmm(V, Fk))
         factor, info = torch.linalg.cholesky_ex(Qt[:, :nu, :nu] + reg_eye)
         infos.append(info)
         rhs = Qt[:, :nu, nu:]
-        gain = -torch.cholesky_solve(rhs, factor)
-        gains[k] = gain
-        V = torch.baddbmm(Qt[:, nu:, nu:], torch.addcmul(rhs, gain, reg3).mT, gain)
+        solution = torch.cholesky_solve(rhs, factor)
+        solutions.append(solution)
+        V = torch.baddbmm(Qt[:, nu:, nu:], torch.addcmul(rhs, solution, reg3, value=-1).mT, solution, alpha=-1)
         V = 0.5 * (V + V.mT)
     ok = (torch.stack(infos, 0) == 0).all(0)
-    return torch.stack(gains, 1), ok, torch.stack(multipliers, 0).amax(0)
+    multipliers = torch.stack(values, 0)[:, :, :nx, -1].abs().amax((0, 2))
+    return -torch.stack(solutions[::-1], 1), ok, multipliers
 
 
 def _linear_rollout(F, gains):
