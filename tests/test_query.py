@@ -132,7 +132,7 @@ def test_builtin_configs_load():
     clutter, conveyor = load_query_config("clutter"), load_query_config("conveyor")
     assert clutter.timing.dt == 0.01 and conveyor.timing.dt == 0.005
     assert clutter.push is None and clutter.throw is None and conveyor.table is None
-    assert conveyor.throw.durations == (2.0, 1.0, 1.0)
+    assert conveyor.throw.durations == (2.0, 0.25, 0.5)
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -383,6 +383,53 @@ def test_throw_release_lands_the_box_in_the_far_bin(conveyor, conveyor_query, ro
     torch.testing.assert_close(windup.goal_q, release.q - release.qd * swing.duration / 2)
     torch.testing.assert_close(follow.goal_q, release.q + release.qd * follow.duration / 2)
     assert bool((follow.goal_q.abs() <= limits.q_max).all()) and bool((windup.goal_q.abs() <= limits.q_max).all())
+    # clear of the belt (and bins, boxes) along lift -> wind-up, the swing and the follow-through: independent
+    # FK of the fingertips, the TCP and (until the release) the held box's corners on the straight paths
+    margin = conveyor_query.config.clearance.margin
+    lowest = {name: lowest_clearance_along(robot, conveyor, world, segment(throw, name), {"box_0"}, samples=101)
+              for name in ("windup", "swing", "follow-through")}
+    assert min(lowest.values()) >= margin - 1e-9, lowest
+    assert lowest["swing"] > 0.05  # the grid's choice clears the belt by 63 mm (data/query/conveyor.yaml)
+    belt = conveyor.belt
+    for name in ("windup", "swing"):  # explicitly: nothing of gripper or box below the belt top over the belt
+        points = throw_points(robot, conveyor, world, segment(throw, name))
+        on_belt = np.abs(points[:, 0] - belt.centre[0]) <= belt.size[0] / 2
+        assert on_belt.any() and points[on_belt, 2].min() >= belt.top_z + margin, name
+
+
+def throw_points(robot, scene, world, seg, samples=101):
+    """World points of the fingertips, the TCP and the held box's corners along a segment's straight path."""
+    s = torch.linspace(0, 1, samples, dtype=torch.float64)[:, None]
+    path = seg.start_q + s * (seg.goal_q - seg.start_q)
+    tcp = world_frame(robot, scene, path, "wsg_tcp")
+    points = [world_frame(robot, scene, path, frame)[:, :3, 3] for frame in GRIPPER_FRAMES]
+    size = np.array(scene.box(world.held.name).size)
+    for corner in np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size / 2:
+        points.append((tcp @ world.held.grasp @ np.r_[corner, 1.0])[:, :3])
+    return np.concatenate(points)
+
+
+def world_frame(robot, scene, q, frame):
+    """World poses [S, 4, 4] of a robot frame along joint vectors q [S, nq] (scene base pose, plain FK)."""
+    c, s = math.cos(scene.robot.yaw), math.sin(scene.robot.yaw)
+    base = np.eye(4)
+    base[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    base[:3, 3] = scene.robot.position
+    return base @ frame_pose(robot, q, frame).numpy()
+
+
+def test_a_throw_through_the_belt_is_pruned_naming_it(conveyor, robot):
+    """The previous release (0.90 m, 0.20 m, -1.0 rad; 1.0 rad launch; 1 s swing, chosen for the speed ratio
+    alone) swings box_0 under the belt top: the clearance check prunes it."""
+    config = load_query_config("conveyor")
+    old = dataclasses.replace(config.throw, release=dataclasses.replace(config.throw.release, radius=0.90, height=0.20),
+                              launch_angle=1.0, durations=(2.0, 1.0, 1.0),
+                              release_seed=(0.18, 1.15, -0.57, -0.68, 0.65, 0.84, -0.22))
+    query = GeometricQuery(conveyor, robot, dataclasses.replace(config, throw=old))
+    requests = run_plan(query, ["(move-to-object-top iiwa box_0 belt)", "(grasp-top iiwa box_0)"])
+    (child,) = query.expand(requests[-1].world, requests[-1].robot, ["(throw iiwa box_0 bin_3)"])
+    assert not child.feasible and child.failure.waypoint in ("windup", "swing")
+    assert "above belt" in child.failure.reason and "clearance margin 20 mm" in child.failure.reason
 
 
 def test_release_seed_of_the_wrong_length_is_named(conveyor, robot):
@@ -615,7 +662,7 @@ def test_stretched_push_approach_waits_less(conveyor, conveyor_query, robot):
 # ------------------------------------------------------------------------------------------------
 # clearance: transfer moves keep the gripper and the carried box above tables, belt, bins and boxes
 # ------------------------------------------------------------------------------------------------
-TRANSFERS = ("transit", "pre-grasp", "pre-place", "pre-release", "pre-push")
+TRANSFERS = ("transit", "pre-grasp", "pre-place", "pre-release", "pre-push", "windup", "swing", "follow-through")
 GRIPPER_FRAMES = ("wsg_fingertip_left", "wsg_fingertip_right", "wsg_tcp")
 
 
@@ -636,7 +683,7 @@ def lowest_clearance_along(robot, scene, world, seg, exclude, samples=41):
     base[:3, :3] = [[c, -sn, 0], [sn, c, 0], [0, 0, 1]]
     base[:3, 3] = scene.robot.position
     points = [(base @ frame_pose(robot, path, frame).numpy())[:, :3, 3] for frame in GRIPPER_FRAMES]
-    if seg.mode == "hold" and world.held is not None:
+    if seg.mode in ("hold", "throw") and world.held is not None:  # the box leaves at the swing's end
         tcp = base @ frame_pose(robot, path, "wsg_tcp").numpy()
         size = np.array(scene.box(world.held.name).size)
         for corner in np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size / 2:

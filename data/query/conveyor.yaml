@@ -52,16 +52,23 @@ push:
   durations: [2.0, 1.0]    # move-to-push [2, 1] s, then the wait for the box (notes §4.4)
   stroke_duration: 1.0     # push: one 1 s stroke
 throw:
-  # Release: on a grid of TCP poses in the throw plane (radius 0.35-0.95 m, height 0.1-1.1 m, elevation
-  # -1.2..1.2 rad) and launch angles (0-1.3 rad), the one whose box launch velocity the joints reach with the
-  # smallest largest speed relative to the planning limits: 0.80x (the authors' keyframe poses needed
-  # 1.5x). Its IK starts from that solution's joint vector (other branches need up to 1.15x). Wind-up and
-  # follow-through follow from it in joint space.
-  release: {radius: 0.90, height: 0.20, elevation: -1.0}
-  launch_angle: 1.0
+  # Release: on a grid of TCP poses in the throw plane (radius 0.50-1.00 m by 0.05, height 0.0-1.0 m by 0.1,
+  # elevation -1.4..1.2 rad by 0.2), launch angles 0.2-1.3 rad by 0.1, IK seeded from the old 0.80x release
+  # and from box_0's lift, and swing / follow-through durations {0.2, 0.25, 0.3, 0.4, 0.5} x {0.3, 0.5} s,
+  # with both paper throws (box_0, box_7): 1600 candidates under max_speed_ratio with the wind-up and
+  # follow-through inside the joint box, 34 of them clear (clearance section, 2 cm) on the lift -> wind-up,
+  # swing and follow-through paths, all with a swing of 0.2-0.3 s (the straight wind-up q_r - qd_r T/2 of a
+  # longer swing drags the box down through the belt or its corner onto it: at 1 s every candidate failed,
+  # best -3 mm). The smallest ratio clears by 32 mm only (0.87x, radius 0.9, height 0.3, elevation -0.8,
+  # 1.1 rad, 0.2 s); this one clears by 63 mm (box corner over the belt at the swing's start) at 0.93x,
+  # launch 2.68 m/s; a 0.2 s swing would clear by 99 mm, 0.3 s by 34 mm, 0.4 s by 1 mm. Uniform acceleration
+  # over 0.25 s needs at most 0.50 of tau_max (RNEA of the arm, without the 0.1 kg block). The old release
+  # (0.90, 0.20, -1.0; 1.0 rad; 0.80x; 1 s swing) put the box 198 mm under the belt top. docs/query.md.
+  release: {radius: 0.80, height: 0.40, elevation: -1.0}
+  launch_angle: 1.1
   max_speed_ratio: 0.95
-  release_seed: [0.18, 1.15, -0.57, -0.68, 0.65, 0.84, -0.22]  # the grid's IK solution (the 0.80x branch)
-  durations: [2.0, 1.0, 1.0]  # throw [2, 1] s (notes §4.3), plus a 1 s follow-through to rest
+  release_seed: [0.31, 0.74, -0.66, -0.94, 0.55, 1.02, -0.24]  # the grid's IK solution (the 0.93x branch)
+  durations: [2.0, 0.25, 0.5]  # wind-up (notes §4.3: 2 s), a 0.25 s swing to the release, 0.5 s follow-through
 transit:
   rise: 0.25               # the pre-pose raised by the lift height: turn and travel up there, then lower onto it
   min_turn: 0.5            # rad: a move whose approach axis turns more (top <-> side/level gripper) gets one; in

@@ -220,8 +220,9 @@ class ThrowConfig:
     ``max_speed_ratio`` of the velocity limits is pruned. ``release_seed``: the joint vector the release's
     IK starts from (the ratio depends on the arm's branch there; None: the previous waypoint's). Wind-up and follow-through are placed in joint
     space from the release state (uniform acceleration over the swing, uniform deceleration after it;
-    `GeometricQuery._throw_releases`). The contact-modes optimiser refines the release state; this is its
-    starting point."""
+    `GeometricQuery._throw_releases`), so the swing's duration sets how far back the wind-up lies; the
+    lift -> wind-up, swing and follow-through paths are clearance-checked (``ClearanceConfig``; a throw that
+    fails is pruned). The contact-modes optimiser refines the release state; this is its starting point."""
 
     release: ThrowPoseConfig
     launch_angle: float = _field("angle")
@@ -249,12 +250,13 @@ class TransitConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ClearanceConfig:
-    """The clearance check of every transfer motion (to a transit, to a pre-pose, the throw's wind-up and
-    follow-through): at ``samples`` points of its straight joint-space path (the geometric path of the
-    query's rest-to-rest cubic), every corner of the gripper's hull (``gripper_min`` .. ``gripper_max``, an
-    axis-aligned box in the TCP frame) and of the held box must lie ``margin`` above any table, the belt, a
+    """The clearance check of every transfer motion (to a transit, to a pre-pose, the throw's wind-up, swing
+    and follow-through; the held box until the throw's release): at ``samples`` points of its straight
+    joint-space path (the geometric path of the query's rest-to-rest cubic; for the swing, of its
+    uniform-acceleration cubic from rest), every corner of the gripper's hull (``gripper_min`` ..
+    ``gripper_max``, an axis-aligned box in the TCP frame) and of the held box must lie ``margin`` above any table, the belt, a
     bin's rim and any other box's top that it is over. A move that fails is given a transit, and pruned
-    (naming the obstacle and the clearance) if it still fails."""
+    (naming the obstacle and the clearance) if it still fails (a throw's pieces get no transit: pruned)."""
 
     margin: float = _field("non_negative")
     samples: int = _field("positive")

@@ -22,7 +22,8 @@ move-to-free-table
 move-to-bin            [lift: hold], pre-release: hold, release: hold           --
 release                open: hold (arm still, fingers open)                    box on table / in bin
 throw                  [lift: hold], windup: hold, swing: throw, follow: free   box in the far bin
-                       (wind-up and follow-through placed in joint space)
+                       (wind-up and follow-through placed in joint space;
+                       all three clearance-checked, the box until the release)
 move-to-push           [lift: free], pre-push: free, push-start: free,          unchanged
                        [wait: free, arm still until the box arrives]
 push                   stroke: push                                            box in the bin
@@ -234,10 +235,11 @@ class MotionRequest:
 @dataclasses.dataclass
 class _Step:
     """A segment before IK: its waypoint (world TCP pose) or None for a stationary one; ``nominal``: its
-    configured (N, dt), which ``GeometricQuery._stretch`` may lengthen. ``checked``: a transfer motion whose
-    path the clearance check covers; ``transfer``: one that may be given a transit (``transit``: the one
-    inserted before it; ``transit_dropped``: IK could not reach it); ``optional``: a transit, dropped
-    rather than pruning its child when IK fails."""
+    configured (N, dt), which ``GeometricQuery._stretch`` may lengthen. ``checked``: a motion whose path the
+    clearance check covers (transfer moves, transits, the throw's wind-up, swing and follow-through);
+    ``transfer``: one that may be given a transit (``transit``: the one inserted before it;
+    ``transit_dropped``: IK could not reach it); ``optional``: a transit, dropped rather than pruning its
+    child when IK fails."""
 
     name: str
     mode: str
@@ -431,10 +433,11 @@ class GeometricQuery:
         return _Step(name, mode, N, dt, width, target, nominal=(N, dt), checked=transfer, transfer=transfer)
 
     def _joint_step(self, name: str, duration: float, mode: str, width: float) -> _Step:
-        """A motion whose goal is set in joint space later (``step.q``; no IK waypoint). Not clearance-checked:
-        the throw's wind-up and follow-through follow from the configured release (docs/query.md)."""
+        """A motion whose goal is set in joint space later (``step.q``; no IK waypoint): the throw's wind-up
+        and follow-through, placed from the release state (`_throw_releases`). Clearance-checked like a
+        transfer move (no transit: a throw that fails is pruned)."""
         N, dt = self._knots(duration, True, round)
-        return _Step(name, mode, N, dt, width, None, nominal=(N, dt))
+        return _Step(name, mode, N, dt, width, None, nominal=(N, dt), checked=True)
 
     def _knots(self, duration: float, motion: bool, rounding: Callable[[float], int]) -> tuple[int, float]:
         """(N, dt) for a segment of ``duration``: the fixed knot count for motions if configured, else
@@ -640,6 +643,7 @@ class GeometricQuery:
         # wind-up and follow-through are placed in joint space once the release velocity is known
         draft.steps.append(self._joint_step("windup", durations[0], "hold", gripper.closed_width))
         swing = self._step("swing", durations[1], "throw", gripper.closed_width, release)
+        swing.checked = True  # the wind-up -> release path, with the held box
         if config.release_seed is not None:
             swing.q = torch.as_tensor(config.release_seed, dtype=self.robot.dtype, device=self.robot.device)
         draft.steps.append(swing)
@@ -930,7 +934,7 @@ class GeometricQuery:
         worst: dict[int, tuple] = {}
         for (i, step, t0, t1), poses in zip(rows, tcp):
             draft = drafts[i]
-            held = draft.world.held if step.mode == "hold" else None
+            held = draft.world.held if step.mode in ("hold", "throw") else None
             parts = [("the gripper", hull)]
             if held is not None:
                 parts.append((held.name, box_corners(self.scene.box(held.name).size, held.grasp)))
@@ -1010,7 +1014,8 @@ class GeometricQuery:
         needed 1.5-2x the limits on the conveyor scene where this one needs 0.8x). A release above
         ``throw.max_speed_ratio`` of the limits is pruned. The swing accelerates uniformly from rest at
         the wind-up, q_w = q_r - qd_r T_swing / 2, and the follow-through decelerates uniformly to rest at
-        q_s = q_r + qd_r T_follow / 2; both must lie inside the joint box."""
+        q_s = q_r + qd_r T_follow / 2; both must lie inside the joint box. The clearance check then covers
+        lift -> wind-up, the swing (with the held box) and the follow-through (`_clearance_violations`)."""
         if not drafts:
             return
         config = self.config.throw
