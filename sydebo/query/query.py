@@ -309,6 +309,8 @@ def _ceil(ratio: float) -> int:
     return math.ceil(ratio - 1e-9)
 
 
+# Rounds of giving a failing move a transit or moving its transit to the next candidate (there are three).
+_CLEARANCE_ROUNDS = 3
 # Rounds of stretching and re-solving belt-box waypoints before a child whose timing still changes is pruned.
 _RETIME_ROUNDS = 4
 
@@ -849,9 +851,13 @@ class GeometricQuery:
         """Where a transit may go, in order of preference: the pre-pose raised by ``transit.rise`` (travel,
         then turn and lower onto it), else the start position with the pre-pose's orientation (turn where
         the move starts, lifted off its contact, then travel): a level gripper raised over a box near the
-        base folds the arm beyond its elbow limit."""
+        base folds the arm beyond its elbow limit; else the same raised by ``transit.rise`` (turning right
+        above the start can still sweep the fingers over its table: clutter, box_1's side pre-grasp after
+        a top release on the free table)."""
         pre = next(s for s in draft.steps if s.transit is transit).target
-        return [translated(pre, self.config.transit.rise * Z), transform(pre[:3, :3], transit.start_pose[:3, 3])]
+        rise = self.config.transit.rise * Z
+        turn_at_start = transform(pre[:3, :3], transit.start_pose[:3, 3])
+        return [translated(pre, rise), turn_at_start, translated(turn_at_start, rise)]
 
     def _transit_target(self, draft: _Draft, transit: _Step) -> np.ndarray:
         return self._transit_candidates(draft, transit)[transit.candidate]
@@ -882,18 +888,30 @@ class GeometricQuery:
         logger.debug("%s: transit out of reach, dropped", draft.action.name)
 
     def _clear_paths(self, drafts: list[_Draft]) -> None:
-        """Give a transit to every transfer move whose path fails the clearance check, and solve it."""
+        """Give a transit to every transfer move whose path fails the clearance check, or move a transit that
+        still fails to its next candidate (`_transit_candidates`), and solve them, until the paths clear or
+        the candidates run out (`_check_clearance` then prunes)."""
         if self.config.transit is None:
             return
-        pending = {}
-        for i, (step, *_rest) in self._clearance_violations(drafts).items():
-            if step.transfer and step.transit is None and not step.transit_dropped and step.target is not None:
+        for _ in range(_CLEARANCE_ROUNDS):
+            pending = {}
+            for i, (step, *_rest) in self._clearance_violations(drafts).items():
                 draft = drafts[i]
-                transit = self._insert_transit(draft, step)
-                transit.q = step.q  # IK starts from the pre-pose's solution (same orientation)
+                transit = step if step.optional else step.transit
+                if transit is None:
+                    if not step.transfer or step.transit_dropped or step.target is None:
+                        continue
+                    transit = self._insert_transit(draft, step)
+                    transit.q = step.q  # IK starts from the pre-pose's solution (same orientation)
+                elif transit.candidate + 1 < len(self._transit_candidates(draft, transit)):
+                    transit.candidate += 1
+                    transit.target = self._transit_target(draft, transit)
+                else:
+                    continue
                 moved = draft.sync() if draft.sync is not None else []  # re-timed: belt targets move
                 pending[i] = [s for s in draft.steps if s is transit or s in moved]
-        if pending:
+            if not pending:
+                return
             self._solve_waypoints(drafts, pending)
 
     def _check_clearance(self, drafts: list[_Draft]) -> None:
