@@ -326,9 +326,9 @@ def test_real_conveyor_refined(robot, pin_model, pin_data):
     boxes = {b.name: b for b in scene.boxes}
     velocity = np.array(scene.belt.velocity)
     for s in result.segments:
-        if s.action.startswith("(grasp"):  # the box stands where the belt has carried it at the grasp
+        if s.action.startswith("(grasp"):  # the box stands where the belt has carried it when the fingers close
             (name,) = s.object_poses
-            expected = np.array(boxes[name].position) + velocity * s.t[-1]
+            expected = np.array(boxes[name].position) + velocity * s.t[0]
             assert np.linalg.norm(s.object_poses[name][-1, :2] - expected[:2]) <= 0.01, (s.action, name)
     check_throws_land(scene, result, robot)
 

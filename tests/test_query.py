@@ -354,7 +354,9 @@ def test_throw_release_lands_the_box_in_the_far_bin(conveyor, conveyor_query, ro
         (request,) = conveyor_query.expand(world, robot_state, [action])
         world, robot_state = request.world, request.robot
     (throw,) = conveyor_query.expand(world, robot_state, ["(throw iiwa box_0 bin_3)"])
-    assert throw.feasible and [s.mode for s in throw.segments] == ["hold", "hold", "throw", "free"]
+    assert throw.feasible and [s.mode for s in throw.segments] == ["hold", "hold", "throw", "free", "free"]
+    landing = throw.segments[-1]  # the arm waits, still, until the box rests in the bin
+    assert landing.name == "landing" and landing.stationary
     release = throw.throw
     # Independent ballistic integration (semi-implicit Euler, 0.1 ms) until the box falls to rim height.
     position, velocity, t, dt = release.position.copy(), release.velocity.copy(), 0.0, 1e-4

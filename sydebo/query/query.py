@@ -650,9 +650,9 @@ class GeometricQuery:
             swing.q = torch.as_tensor(config.release_seed, dtype=self.robot.dtype, device=self.robot.device)
         draft.steps.append(swing)
         draft.steps.append(self._joint_step("follow-through", durations[2], "free", gripper.open_width))
-        draft.throw = dict(target=target_point, grasp=held.grasp, swing=len(draft.steps) - 2)
         height = self.scene.box(action.box).size[2]
         landed = box_pose((*target_point[:2], bin_.bottom_z + height / 2), bin_.yaw)
+        draft.throw = dict(target=target_point, grasp=held.grasp, swing=len(draft.steps) - 2, rest_z=landed[2, 3])
         draft.finish = lambda tcp, t: (
             draft.world.with_held(None).with_box(action.box, BoxPlacement(landed, bin_.name, t)), False)
 
@@ -1078,6 +1078,12 @@ class GeometricQuery:
                 step.target = self.tcp_pose(step.q)  # the pose it reaches, as for IK waypoints
             if draft.failure is None:
                 info["qd"] = torch.as_tensor(qd, dtype=self.robot.dtype, device=self.robot.device)
+                # The action ends when the box rests in the bin: the arm waits (still) for the rest of the flight.
+                vz, drop = float(launch[0][2]), float(position[2] - info["rest_z"])
+                landing = (vz + math.sqrt(vz * vz + 2 * self.config.gravity * drop)) / self.config.gravity
+                if landing > follow.duration:
+                    draft.steps.append(self._step("landing", landing - follow.duration, "free", follow.gripper_width,
+                                                  wait=True))
 
     # -- results -------------------------------------------------------------------------------
     def _assemble(self, drafts: list[_Draft]) -> list[MotionRequest]:
