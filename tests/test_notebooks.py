@@ -95,3 +95,19 @@ def test_notebook_without_parameters_cell_is_refused(tmp_path):
     nbformat.write(notebook, path)
     with pytest.raises(NotebookError, match="exactly one cell tagged 'parameters'"):
         run_notebook(path, {}, tmp_path / "run")
+
+
+def test_tracking_notebook_reads_a_run_folder(kernel_env, tmp_path):
+    """05_tracking with ``run_dir``: a planned run's record (a two-box clutter plan) tracked in its scene."""
+    from sydebo.planner import PlannerConfig, plan
+    from sydebo.scenes import generate_clutter_scene
+
+    config = PlannerConfig.load(NOTEBOOKS.parent / "experiments/configs/planner_quick.yaml")
+    folder = plan(generate_clutter_scene(2, seed=0, group_size=2), config=config).save(tmp_path / "run")
+    figures = tmp_path / "figures"
+    executed = run_notebook(NOTEBOOKS / "05_tracking.ipynb", {"figures_dir": str(figures), "run_dir": str(folder)},
+                            tmp_path, timeout=600)
+    assert _png_size(figures / "fig8_tracking.png") == FIGURES["05_tracking"][1]
+    text = "".join(output.get("text", "") for cell in nbformat.read(executed, as_version=4).cells
+                   for output in cell.get("outputs", []))
+    assert "8 actions" in text and "ID-PD + feed-forward" in text
