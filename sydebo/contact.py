@@ -49,6 +49,17 @@ LARGE_BOX = BoxObject(1.0, (3.63e-4, 3.63e-4, 6e-5), (0.18, 0.18, 0.2))
 KNOWN_BOXES = (RED_BLOCK, BLACK_BOX, LARGE_BOX)
 
 
+FALLBACK_BOX_DENSITY = 500.0  # kg/m^3 of a box whose size matches none of the notes' models
+
+
+def box_model(size, density: float = FALLBACK_BOX_DENSITY) -> BoxObject:
+    """The notes' box model of this size (`box_for_size`), else a uniform box of ``density``."""
+    try:
+        return box_for_size(size)
+    except ValueError:
+        return BoxObject.uniform(density * float(np.prod(size)), tuple(size))
+
+
 def box_for_size(size) -> BoxObject:
     """The known box (red block, black box, large box) with this size (a scene box's ``size``)."""
     for box in KNOWN_BOXES:

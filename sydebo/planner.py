@@ -37,7 +37,7 @@ from sydebo.query import GeometricQuery, MotionRequest, batch_segments, load_que
 from sydebo.query import Segment as QuerySegment
 from sydebo.query import MODES as QUERY_MODES
 from sydebo.records import load_rundata, write_run
-from sydebo.contact import BoxObject, box_for_size
+from sydebo.contact import box_model
 from sydebo.dynamics import forward_dynamics, rnea
 from sydebo.kinematics import frame_jacobian
 from sydebo.robot import RobotModel, load_robot, with_payload
@@ -54,7 +54,6 @@ from sydebo.trajectory import RunData, Segment
 STAND_IN_MODES = {"free": "free", "hold": "free", "push": "free", "throw": "free"}
 # Query modes in which the action's box moves with the gripper.
 _CARRYING_MODES = {"hold", "throw"}
-PAYLOAD_DENSITY = 500.0  # kg/m^3 of a held box whose size matches none of the notes' models (as sydebo.sim)
 
 ProgressFn = Callable[[str, dict], None]
 
@@ -431,14 +430,10 @@ class _Planner:
     def _carrying(self, held) -> "Payload":
         """The arm with ``held`` (a `HeldBox`) merged into the link carrying the TCP (`with_payload`): the
         rigid grasp as a composite body. Box mass and inertia: the notes' box models, matched by size
-        (`sydebo.contact.box_for_size`); other sizes: a uniform box of density `PAYLOAD_DENSITY`."""
+        (`sydebo.contact.box_model`; other sizes: a uniform box)."""
         key = (held.name, held.grasp.tobytes())
         if key not in self._payloads:
-            size = self.query.scene.box(held.name).size
-            try:
-                box = box_for_size(size)
-            except ValueError:
-                box = BoxObject.uniform(PAYLOAD_DENSITY * float(np.prod(size)), size)
+            box = box_model(self.query.scene.box(held.name).size)
             frame = self.query.config.ik.frame
             model = with_payload(self.robot, frame, np.array(held.grasp), box.mass, box.inertia)
             spec = {"box": held.name, "frame": frame, "mass": box.mass, "inertia": list(box.inertia),
@@ -554,11 +549,7 @@ def _wrenches(piece: SegmentSolution, parent_world, planner: "_Planner") -> np.n
         local = torch.linalg.lstsq(jacobian.mT, extra[..., None]).solution[..., 0].cpu().numpy()
         lam = np.concatenate((local[:, :3] @ rotation.T, local[:, 3:] @ rotation.T), 1)
     elif s.mode == "push" and s.box is not None:
-        size = planner.query.scene.box(s.box).size
-        try:
-            mass = box_for_size(size).mass
-        except ValueError:
-            mass = PAYLOAD_DENSITY * float(np.prod(size))
+        mass = box_model(planner.query.scene.box(s.box).size).mass
         jacobian = frame_jacobian(robot, x[:, :nq], planner.query.config.ik.frame)
         velocity = (jacobian[:, :3] @ x[:, nq:, None])[..., 0].cpu().numpy() @ rotation.T  # TCP = box, world
         velocity[:, 2] = 0.0

@@ -54,6 +54,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from .contact import FALLBACK_BOX_DENSITY, box_model
 from .robot import RobotModel, load_robot
 from .trajectory import RunData, as_rundata
 
@@ -82,7 +83,7 @@ class SimConfig:
     contacts: bool = True
     joint_tolerance: float = 0.05  # rad: a segment is followed when its joint error stays below ...
     fingertip_tolerance: float = 0.01  # m: ... and its fingertip error below this, without saturation
-    box_density_fallback: float = 500.0  # kg/m^3 for boxes whose size matches none of the notes' boxes
+    box_density_fallback: float = FALLBACK_BOX_DENSITY  # kg/m^3 for boxes whose size matches none of the notes' boxes
     payload_model: bool = True  # the controller's model carries the held box (False: its weight is a disturbance)
     grasp_tolerance: float = 0.01  # m: a hold welds its box only if the gripper's centre is this close to inside it
 
@@ -102,15 +103,6 @@ class SimConfig:
 # ------------------------------------------------------------------------------------------------
 def _yaw_quat(yaw: float) -> list[float]:
     return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
-def box_mass(size: Sequence[float], density: float = 500.0) -> float:
-    """Box masses of the authors' models (notes §6.3), matched by size; others from a density."""
-    known = {(0.06, 0.06, 0.17): 0.1, (0.065, 0.055, 0.17): 0.122, (0.18, 0.18, 0.2): 1.0}
-    for dims, mass in known.items():
-        if np.allclose(sorted(dims), sorted(size), atol=1e-6):
-            return mass
-    return float(density * np.prod(size))
 
 
 @dataclasses.dataclass
@@ -220,7 +212,7 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
             body = world.add_body(name=box.name, pos=list(box.position), quat=_yaw_quat(box.yaw))
             body.add_freejoint(name=f"{box.name}_free")
             body.add_geom(name=f"{box.name}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in box.size],
-                          mass=box_mass(box.size, config.box_density_fallback),
+                          mass=box_model(box.size, config.box_density_fallback).mass,
                           rgba=[0.8, 0.1, 0.1, 1] if box.colour == "red" else [0.1, 0.1, 0.1, 1],
                           contype=BOX_BIT, conaffinity=ROBOT_BIT | STATIC_BIT | BOX_BIT, friction=[1.0, 0.005, 0.0001])
             eq = spec.add_equality(name=f"hold_{box.name}", type=mujoco.mjtEq.mjEQ_WELD,
