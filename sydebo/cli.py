@@ -39,14 +39,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: plan the embedded clutter scene end to end (stage 1 and refinement), write its run
     folder, then execute it on MuJoCo and add the tracking results to the folder."""
     folder = _run_folder(args.out, "demo")
-    plan_args = argparse.Namespace(scene=args.scene, config=args.config, solutions=1, no_decompose=False,
-                                   seed=args.seed, out=str(folder))
-    status = cmd_plan(plan_args)
+    parser = build_parser()  # the plan and track commands with their own defaults
+    status = cmd_plan(parser.parse_args(["plan", args.scene, "--config", args.config, "--seed", str(args.seed),
+                                         "--out", str(folder)]))
     if status != 0 or args.no_track:
         return status
-    track_args = argparse.Namespace(run_dir=str(folder), no_feedforward=False, no_pd=False, joint_damping="zero",
-                                    integrator="euler", no_payload_model=False, mcap_only=False)
-    status = cmd_track(track_args)
+    status = cmd_track(parser.parse_args(["track", str(folder)]))
     print(f"demo output in {folder.resolve()} (replay: {(folder / 'replay.html').resolve()})")
     return 2 if status == 2 else 0  # segments the simulator did not follow are reported above, not a failure
 
