@@ -6,7 +6,7 @@ The reach: N = 100 knots, dt = 0.01 s, RK4, the paper's weights, zero start and 
 Both solvers start from Crocoddyl's default guess (x0 at every knot, quasi-static torques) and stop
 on the same tolerance: sydebo's tol_fun (1e-5 on J's expected decrease) is Crocoddyl's th_stop on
 its dt-scaled cost, i.e. th_stop = tol_fun * dt. Crocoddyl runs with its own regulariser schedule;
-sydebo with the paper's (reg0 = 1, ``--reg-init`` to change it).
+sydebo with its default (reg0 = 1e-6; ``--reg-init 1`` for the paper code's).
 
 (a) B = 1: wall time per solve, sydebo / Crocoddyl (target <= 3).
 (b) B = 64 different goals: problems per second, sydebo batched / Crocoddyl one after another
@@ -110,7 +110,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads, and Crocoddyl's nthreads")
-    parser.add_argument("--reg-init", type=float, default=1.0, help="sydebo's initial regulariser (paper: 1)")
+    parser.add_argument("--reg-init", type=float, default=DDPOptions().reg_init,
+                        help="sydebo's initial regulariser (default: DDPOptions'; the paper code's: 1)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--scaling-max-knots", type=int, default=26000)
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 256])

@@ -14,9 +14,10 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
   ``qdd = M^-1 (tau - b)`` by CRBA and a Cholesky factorisation: LAPACK's for small batches,
   written as vector operations over the batch for large ones (where LAPACK's per-matrix calls
   cost more than the whole vectorised solve at n = 7);
-* ``forward_dynamics_derivatives`` -- analytic partial derivatives: RNEA differentiated in forward
-  mode along all 2n directions of (q, qd) at once (the tangent recursion of Carpentier & Mansard,
-  "Analytical derivatives of rigid body dynamics algorithms", RSS 2018, in body coordinates), then
+* ``forward_dynamics_derivatives`` / ``rnea_derivatives`` -- analytic partial derivatives in world
+  coordinates (the subtree-sum form of Carpentier & Mansard, "Analytical derivatives of rigid body
+  dynamics algorithms", RSS 2018, derived for this layout in "Derivatives in world coordinates"
+  below), evaluated with the mass matrix and qdd of the same pass, then
   ``d qdd/d(q, qd) = -M^-1 d rnea/d(q, qd)`` and ``d qdd/d tau = M^-1``;
 * ``rk4_step`` / ``rk4_jacobians`` -- explicit RK4 with zero-order-hold control, and its exact
   Jacobians by the chain rule through the four stages (``stages="exact"``), or the cheaper
@@ -27,12 +28,15 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 The derivative method was chosen by measurement (docs/dynamics.md; B = 64 knots, 2-core CPU, one
 thread): exact analytic RK4 Jacobians 182 us per knot, central differences folded into the batch
 222 us, ``vmap(jacrev(rk4_step))`` 2210 us, ``vmap(jacfwd(rk4_step))`` 3469 us; the analytic ones
-are also exact to round-off. Every function here is differentiable by autograd and ``torch.func``
-(no in-place updates of autograd inputs; the in-place ABA runs only where nothing is recorded).
+are also exact to round-off. The dynamics (``rnea``, ``mass_matrix``, ``forward_dynamics``, the steps)
+are differentiable by autograd and ``torch.func`` (no in-place updates of autograd inputs; the
+in-place ABA runs only where nothing is recorded); the derivative functions work in place on their
+own buffers and are not meant to be differentiated again.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import torch
@@ -93,6 +97,15 @@ def _in_chunks(function, size: int, *columns: torch.Tensor):
     if isinstance(pieces[0], torch.Tensor):
         return torch.cat(pieces, -1)
     return tuple(torch.cat(parts, -1) for parts in zip(*pieces))
+
+
+def _in_batch_first_chunks(function, size: int, *columns: torch.Tensor):
+    """As ``_in_chunks`` for a function of batch-last columns whose results are batch-first [M, ...]."""
+    batch = columns[0].shape[-1]
+    if batch <= size:
+        return function(*columns)
+    pieces = [function(*(c[..., start : start + size] for c in columns)) for start in range(0, batch, size)]
+    return tuple(torch.cat(parts, 0) for parts in zip(*pieces))
 
 
 # All internal functions below are batch-last: q, qd, qdd, tau are [n, M]; spatial vectors [6, M].
@@ -519,114 +532,284 @@ def _aba(k: ABAConstants, w: _ABAWorkspace) -> None:
         w.a_axis[i].add_(w.qdd_rows[i])
 
 
-_DIRECTIONS: dict[tuple, list] = {}
+# --------------------------------------------------------------------------------------------------
+# Derivatives in world coordinates
+#
+# Expressed in the base ("world") frame, every joint's motion axis S_i, body velocity v_i and
+# acceleration a_i are sums over the ancestors (v_i = sum_{j<=i} S_j qd_j), and a joint rotation
+# turns the whole subtree beyond it rigidly (d S_j/dq_k = S_k x S_j for j beyond k). Differentiating
+# tau_i = S_i . F_i (F_i: the subtree force) then needs, per joint, a handful of 6-vectors and, per
+# subtree, the composite inertia Y_i = sum I_l, its time derivative Ydot_i = sum (v_l x* I_l - I_l v_l x),
+# the momentum H_i = sum I_l v_l and F_i. With u_k = S_k x v_parent(k) and
+# z_k = S_k x a_parent(k) + v_parent(k) x u_k:
+#
+#   for k <= i (k = i or an ancestor):  d tau_i/dq_k  = alpha_i . u_k - beta_i . z_k
+#                                        d tau_i/dqd_k = -alpha_i . S_k - 2 beta_i . u_k
+#   for k beyond i:                     d tau_i/dq_k  = S_i . (S_k x* F_k - Y_k z_k - Ydot_k u_k - u_k x* H_k)
+#                                        d tau_i/dqd_k = S_i . (Ydot_k S_k - 2 Y_k u_k + S_k x* H_k)
+#
+# with alpha_i = S_i x* H_i - Ydot_i S_i and beta_i = Y_i S_i (whose products beta_i . S_k, k <= i,
+# are the mass matrix). The same result as the tangent recursion of Carpentier & Mansard (RSS 2018),
+# derived here for this layout: no per-direction tangents, so O(n) spatial operations and one small
+# product per state for the O(n^2) pairs. Measured on the 2-core CPU (docs/dynamics.md): 2-3x faster
+# than differentiating RNEA along the 2n directions in body coordinates.
+#
+# Layout: component-first, [6 (or 3), ..., n, M]; every row of a vector is a contiguous [n, M]
+# slab, so the cross products below are six multiply-adds on slabs; sums over a subtree or over
+# the ancestors are one matrix product with a 0/1 matrix of the tree.
 
 
-def _directions(k, device) -> list:
-    """Per body, the tangent directions of its ancestors (2j for q_j, 2j+1 for qd_j): a slice where
-    they are contiguous (a chain), else an index tensor (cached)."""
-    key = (k.parents, device)
-    cached = _DIRECTIONS.get(key)
-    if cached is None:
-        cached = []
-        for ancestors in k.ancestors:
-            directions = [d for j in ancestors for d in (2 * j, 2 * j + 1)]
-            if directions == list(range(directions[0], directions[-1] + 1)):
-                cached.append(slice(directions[0], directions[-1] + 1))
-            else:
-                cached.append(torch.tensor(directions, device=device))
-        _DIRECTIONS[key] = cached
-    return cached
+@dataclasses.dataclass(frozen=True)
+class _WorldConstants:
+    ancestors: torch.Tensor  # [n, n]: [i, j] = 1 if j is i or an ancestor of i
+    descendants: torch.Tensor  # [n, n]: the transpose (sums over subtrees)
+    lower: torch.Tensor  # [n, n] bool: the ancestors' pairs
+    related: torch.Tensor | None  # [n, n]: 1 for pairs on one branch (None for a chain: all pairs)
+    rotation_t: torch.Tensor  # [n, 3, 3] joint placement rotations at q = 0, transposed
+    translation: torch.Tensor  # [n, 1, 3] joint placement translations
+    inertia_t: torch.Tensor  # [n, 1, 3, 3] rotational inertia about the body origin, body axes, transposed
+    first_moment: torch.Tensor  # [3, n, 1] m c, body axes
+    mass: torch.Tensor  # [n, 1]
+    gravity: torch.Tensor  # [3, 1, 1] the base acceleration -g (linear part)
 
 
-def _rnea_partials(k, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
-    """Partials of RNEA, d tau/dq and d tau/dqd, each [n (torque), n (direction), M].
+_WORLD: dict[int, tuple] = {}
 
-    Forward-mode tangents along every direction at once. Direction 2j is q_j, 2j+1 is qd_j; a
-    body's velocity and acceleration depend only on its ancestors' directions, so their tangents
-    are [6, 2 * depth, M] (grown by one pair per joint); subtree forces use all 2n directions.
-    """
+
+def _world_constants(k) -> _WorldConstants:
+    cached = _WORLD.get(id(k))
+    if cached is not None and cached[0] is k:
+        return cached[1]
     n = len(k.parents)
+    ancestors = torch.zeros(n, n, dtype=k.inertia.dtype, device=k.inertia.device)
+    for i, chain in enumerate(k.ancestors):
+        ancestors[i, list(chain)] = 1.0
+    moment = k.inertia[:, :3, 3:]  # [h x] blocks
+    related = (ancestors + ancestors.T).clamp(max=1.0)
+    result = _WorldConstants(
+        ancestors=ancestors, descendants=ancestors.T.contiguous(),
+        lower=ancestors > 0, related=None if bool((related > 0).all()) else related,
+        rotation_t=k.rotation.mT.contiguous(), translation=k.translation[:, None, :].contiguous(),
+        inertia_t=k.inertia[:, None, :3, :3].mT.contiguous(),
+        first_moment=torch.stack((moment[:, 2, 1], moment[:, 0, 2], moment[:, 1, 0]))[..., None],
+        mass=k.inertia[:, 3, 3].reshape(n, 1).contiguous(), gravity=k.gravity_acceleration[3:, :, None])
+    _WORLD[id(k)] = (k, result)
+    return result
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor, out: torch.Tensor | None = None, accumulate: bool = False,
+           sign: float = 1.0) -> torch.Tensor:
+    """out (+)= sign (a x b) over dim 0 (size 3), broadcasting the other dimensions."""
+    if out is None:
+        out = a.new_empty(torch.broadcast_shapes(a.shape, b.shape))
+    for r in range(3):
+        j, k = (r + 1) % 3, (r + 2) % 3
+        if accumulate:
+            out[r].addcmul_(a[j], b[k], value=sign).addcmul_(a[k], b[j], value=-sign)
+        else:
+            torch.mul(a[j], b[k], out=out[r]).addcmul_(a[k], b[j], value=-1.0)
+            if sign != 1.0:
+                out[r].mul_(sign)
+    return out
+
+
+def _motion_cross(x: torch.Tensor, y: torch.Tensor, out: torch.Tensor | None = None, accumulate: bool = False) -> torch.Tensor:
+    """out (+)= x x y for motion vectors [6, ...] (angular, linear)."""
+    if out is None:
+        out = x.new_empty(torch.broadcast_shapes(x.shape, y.shape))
+    _cross(x[:3], y[:3], out[:3], accumulate)
+    _cross(x[:3], y[3:], out[3:], accumulate)
+    _cross(x[3:], y[:3], out[3:], accumulate=True)
+    return out
+
+
+def _force_cross(x: torch.Tensor, f: torch.Tensor, out: torch.Tensor | None = None, accumulate: bool = False,
+                 sign: float = 1.0) -> torch.Tensor:
+    """out (+)= sign (x x* f) for a motion vector x and a force f (moment, force), [6, ...]."""
+    if out is None:
+        out = x.new_empty(torch.broadcast_shapes(x.shape, f.shape))
+    _cross(x[:3], f[:3], out[:3], accumulate, sign)
+    _cross(x[3:], f[3:], out[:3], accumulate=True, sign=sign)
+    _cross(x[:3], f[3:], out[3:], accumulate, sign)
+    return out
+
+
+def _apply_inertia(rotational: torch.Tensor, moment: torch.Tensor, mass: torch.Tensor | None, x: torch.Tensor,
+                   out: torch.Tensor | None = None) -> torch.Tensor:
+    """(I_o w + h x v, m v - h x w): a spatial inertia about the origin (I_o [3, 3, n, M], h = m c
+    [3, n, M], m [n, 1]; ``mass=None`` for an inertia rate, whose mass part is 0) applied to motion
+    vectors x [6, K, n, M]."""
+    w, v = x[:3], x[3:]
+    out = torch.empty_like(x) if out is None else out
+    for r in range(3):
+        torch.mul(rotational[r, 0, None], w[0], out=out[r])
+        out[r].addcmul_(rotational[r, 1, None], w[1]).addcmul_(rotational[r, 2, None], w[2])
+    _cross(moment[:, None], v, out[:3], accumulate=True)
+    if mass is None:
+        _cross(moment[:, None], w, out[3:], sign=-1.0)
+    else:
+        torch.mul(v, mass, out=out[3:])
+        _cross(moment[:, None], w, out[3:], accumulate=True, sign=-1.0)
+    return out
+
+
+def _batch_first(x: torch.Tensor, *order: int) -> torch.Tensor:
+    """[a, b, M] -> contiguous [M, ...] with the two leading dimensions in ``order`` (bmm on
+    permuted views takes a per-matrix copying path on the CPU)."""
+    return x.permute(2, *order).contiguous()
+
+
+def _world_poses(k, w: _WorldConstants, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Base-frame rotations of the aligned body frames, [3, 3, n, M] and body-first [n, 3, 3, M],
+    and their origins [3, n, M]."""
+    n, M = q.shape
     cos, sin = torch.cos(q), torch.sin(q)
-    motion, force = _affine(k)
-    velocities, forces, transported = _forward_pass(k, cos, sin, qd, qdd)
-    d_vel: list[torch.Tensor] = [None] * n
-    d_acc: list[torch.Tensor] = [None] * n
-    own_force_tangents = []
+    rotations = q.new_empty(n, 3, 3, M)
+    origins = q.new_empty(n, 3, M)
     for i, parent in enumerate(k.parents):
-        c, s = cos[i], sin[i]
-        v, xa = velocities[i], transported[i]
-        s_cross_v = k.z_cross @ v
-        # New directions q_i (the joint turns: d(X m)/dq_i = -S x (X m)) and qd_i (adds S).
-        new_v = torch.stack((-s_cross_v, k.unit_z.expand_as(v)), 1)
-        new_a = torch.stack((-(k.z_cross @ xa), -s_cross_v), 1)
         if parent < 0:
-            dv, da = new_v, new_a
+            placed = w.rotation_t[i].T[..., None]
+            origins[i] = w.translation[i, 0][:, None]
         else:
-            dv = torch.cat((_transform(motion[i], d_vel[parent], c, s), new_v), 1)
-            da = torch.cat((_transform(motion[i], d_acc[parent], c, s), new_a), 1)
-        da = da - (k.z_cross @ dv.reshape(6, -1)).reshape(dv.shape) * qd[i]
-        inertia = k.inertia[i]
-        i_dv = (inertia @ dv.reshape(6, -1)).reshape(dv.shape)
-        # d(v x* I v) = dv x* (I v) + v x* (I dv): cross_force's products of both terms summed
-        # before its one signed-sum product (it is bilinear).
-        shape = (18, *dv.shape[1:])
-        products = torch.addcmul((k.cross_left @ dv.reshape(6, -1)).reshape(shape) * (k.cross_right @ (inertia @ v))[:, None],
-                                 (k.cross_left @ v)[:, None], (k.cross_right @ i_dv.reshape(6, -1)).reshape(shape))
-        df = torch.addmm((inertia @ da.reshape(6, -1)), k.cross_sum, products.reshape(18, -1)).reshape(da.shape)
-        d_vel[i], d_acc[i] = dv, da
-        own_force_tangents.append(df)
-    _, subtree_forces = _backward_pass(k, cos, sin, forces)
-    directions = _directions(k, q.device)
-    incoming: list[torch.Tensor | None] = [None] * n
-    d_tau = []
-    for i in reversed(range(n)):
-        own, where = own_force_tangents[i], directions[i]
-        if incoming[i] is None:
-            total = own.new_zeros(6, 2 * n, own.shape[-1])
-            total[:, where] = own
-        elif isinstance(where, slice):
-            total = incoming[i]
-            total[:, where] += own  # incoming[i] is this function's own sum: updated in place
-        else:
-            total = incoming[i].index_add(1, where, own)
-        d_tau.append(total[2])
-        parent = k.parents[i]
-        if parent >= 0:
-            c, s = cos[i], sin[i]
-            moved = _transform(force[i], total, c, s)
-            # d(X^T f_i)/dq_i = X^T (S x* f_i)
-            turn = _transform(force[i], k.z_cross @ subtree_forces[i], c, s)
-            moved[:, 2 * i] += turn
-            if incoming[parent] is None:
-                incoming[parent] = moved
-            else:
-                incoming[parent] += moved
-    d_tau = torch.stack(d_tau[::-1])  # [n, 2n, M]
-    return d_tau[:, 0::2], d_tau[:, 1::2]
+            placed = torch.matmul(w.rotation_t[i], rotations[parent])  # R_parent @ R_joint
+            torch.add(origins[parent], torch.matmul(w.translation[i], rotations[parent])[:, 0], out=origins[i])
+        rotation = rotations[i]  # placed @ Rz(q_i), column by column
+        torch.mul(placed[:, 0], cos[i], out=rotation[:, 0]).addcmul_(placed[:, 1], sin[i])
+        torch.mul(placed[:, 1], cos[i], out=rotation[:, 1]).addcmul_(placed[:, 0], sin[i], value=-1.0)
+        rotation[:, 2] = placed[:, 2]
+    return rotations.permute(1, 2, 0, 3).contiguous(), rotations, origins.transpose(0, 1).contiguous()
+
+
+def _world_derivatives(k, q, qd, qdd=None, tau=None):
+    """RNEA's partials at (q, qd, qdd), or forward dynamics and its partials at (q, qd, tau).
+
+    Inputs [n, M] batch-last; returns (qdd [n, M], L, d tau/dq, d tau/dqd) with the Cholesky factor L
+    of M(q) (None when qdd is given) and the partials [M, n (torque), n (direction)] batch-first.
+    Stacked quantities are written into slices of shared buffers, so that the operations run on
+    several vectors at once without concatenations.
+    """
+    w = _world_constants(k)
+    n, M = q.shape
+
+    def tree_sum(matrix, x):
+        return torch.matmul(matrix, x.reshape(-1, n, M)).reshape(x.shape)
+
+    R, R_body_first, p = _world_poses(k, w, q)
+    S_u = q.new_empty(6, 2, n, M)  # (S, u) per joint
+    S = S_u[:, 0]
+    S[:3] = R[:, 2]
+    _cross(p, S[:3], out=S[3:])
+    own = q.new_empty(6, 2, n, M)  # each joint's own terms of (v, a): S qd and (v x S) qd (+ S qdd)
+    torch.mul(S, qd, out=own[:, 0])
+    v = tree_sum(w.ancestors, own[:, 0])
+    v_parent = v - own[:, 0]
+    _motion_cross(v, S, out=own[:, 1]).mul_(qd)
+    v_a = tree_sum(w.ancestors, own)  # (v, a) without the joint accelerations
+    v_a[3:, 1] += w.gravity
+    # world inertias: I_o = R I R^T - (p h'^T + h' p^T + m p p^T) + (2 h'.p + m |p|^2) 1, h' = R h_body,
+    # and their rates Idot_o = [w x] I_o - I_o [w x] + 2 (h . v) 1 - v h^T - h v^T, hdot = w x h + m v
+    m = w.mass
+    inertias = q.new_empty(2, 3, 3, n, M)
+    rotational, rate = inertias[0], inertias[1]
+    summed = q.new_empty(18, n, M)  # h, hdot, I v, I a + v x* I v (momentum and force) per body
+    moment, moment_rate = summed[:3], summed[3:6]
+    body = summed[6:].view(2, 6, n, M).transpose(0, 1)
+    turned_moment = (R * w.first_moment[None]).sum(1)
+    torch.addcmul(turned_moment, p, m, out=moment)
+    turned = torch.matmul(w.inertia_t, R_body_first).permute(1, 2, 0, 3)  # (R I)[a, c]: [3, 3, n, M] view
+    for a, b in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):  # (R I R^T)[a, b], symmetric
+        torch.sum(turned[a] * R[b], 0, out=rotational[a, b])
+    for a, b in ((1, 0), (2, 0), (2, 1)):
+        rotational[a, b] = rotational[b, a]
+    half = torch.addcmul(turned_moment, p, m, value=0.5)
+    rotational -= p[:, None] * half[None]
+    rotational -= half[:, None] * p[None]
+    diagonal = 2 * (turned_moment * p).sum(0) + (p * p).sum(0) * m
+    _cross(v[:3, None], rotational, out=rate)
+    rate += rate.transpose(0, 1).clone()
+    rate -= v[3:, None] * moment[None]
+    rate -= moment[:, None] * v[3:][None]
+    rate_diagonal = 2 * (moment * v[3:]).sum(0)
+    for r in range(3):
+        rotational[r, r] += diagonal
+        rate[r, r] += rate_diagonal
+    _cross(v[:3], moment, out=moment_rate).addcmul_(v[3:], m)
+    _apply_inertia(rotational, moment, m, v_a, out=body)
+    _force_cross(v, body[:, 0], out=body[:, 1], accumulate=True)
+    Y_rot, Ydot_rot = tree_sum(w.descendants, inertias).unbind(0)
+    totals = tree_sum(w.descendants, summed)
+    Y_moment, Ydot_moment, H, F = totals[:3], totals[3:6], totals[6:12], totals[12:]
+    Y_mass = w.descendants @ m
+    _motion_cross(S, v_parent, out=S_u[:, 1])
+    u = S_u[:, 1]
+    composite = _apply_inertia(Y_rot, Y_moment, Y_mass, S_u)  # beta = Y S, Y u
+    # the pair operands, batch-first: near = [alpha, beta] . [u, -z | S, 2u], far = S . [G_q | G_qd]
+    near_left, near_right = q.new_empty(M, n, 12), q.new_empty(M, 12, 2 * n)
+    far_left, far_right = q.new_empty(M, n, 6), q.new_empty(M, 6, 2 * n)
+    alpha, beta = near_left.permute(2, 1, 0).split(6)
+    beta.copy_(composite[:, 0])
+    far_left.permute(2, 1, 0).copy_(S)
+    factor = None
+    if qdd is None:
+        lower = torch.bmm(near_left[..., 6:], far_left.mT) * w.ancestors  # M[i, k] = beta_i . S_k, k <= i
+        mass_matrix = lower + lower.mT - torch.diag_embed(lower.diagonal(dim1=1, dim2=2))
+        factor, _ = torch.linalg.cholesky_ex(mass_matrix)
+        bias = (S * F).sum(0)
+        qdd = torch.cholesky_solve((tau - bias).T[..., None], factor)[..., 0].T
+    S_qdd = S * qdd
+    own[:, 1] += S_qdd
+    extra = tree_sum(w.ancestors, S_qdd)
+    v_a[:, 1] += extra
+    F += tree_sum(w.descendants, _apply_inertia(rotational, moment, m, extra[:, None])[:, 0])
+    right = near_right.permute(1, 2, 0)  # [12, 2n, M]
+    right_q, right_qd = right[:, :n], right[:, n:]
+    right_q[:6] = u
+    z = right_q[6:]
+    _motion_cross(S, v_a[:, 1] - own[:, 1], out=z)
+    _motion_cross(v_parent, u, out=z, accumulate=True)
+    z.neg_()  # -z
+    right_qd[:6] = S
+    torch.mul(u, 2.0, out=right_qd[6:])
+    rates = _apply_inertia(Ydot_rot, Ydot_moment, None, S_u)  # Ydot S, Ydot u
+    Y_z = _apply_inertia(Y_rot, Y_moment, Y_mass, z[:, None])[:, 0]  # Y (-z)
+    S_H_F = _force_cross(S[:, None], totals[6:].view(2, 6, n, M).transpose(0, 1))  # S x* H, S x* F
+    torch.sub(S_H_F[:, 0], rates[:, 0], out=alpha)
+    G = far_right.permute(1, 2, 0)  # [6, 2n, M]
+    G_q, G_qd = G[:, :n], G[:, n:]
+    torch.add(S_H_F[:, 1], Y_z, out=G_q).sub_(rates[:, 1])
+    _force_cross(u, H, out=G_q, accumulate=True, sign=-1.0)
+    torch.sub(rates[:, 0], composite[:, 1], alpha=2.0, out=G_qd).add_(S_H_F[:, 0])
+    near = torch.bmm(near_left, near_right)
+    far = torch.bmm(far_left, far_right)
+    d_q = torch.where(w.lower, near[..., :n], far[..., :n])
+    d_qd = torch.where(w.lower, near[..., n:].neg_(), far[..., n:])
+    if w.related is not None:  # a branched tree: unrelated joints do not interact
+        d_q *= w.related
+        d_qd *= w.related
+    return qdd, factor, d_q, d_qd
 
 
 def rnea_derivatives(robot: RobotModel, q, qd, qdd) -> tuple[torch.Tensor, torch.Tensor]:
     """Partial derivatives of inverse dynamics: (d tau/dq, d tau/dqd), each [..., n, n]."""
     batch, (q, qd, qdd) = _columns(robot, q=q, qd=qd, qdd=qdd)
     k = constants(robot)
-    d_q, d_qd = _in_chunks(lambda *c: _rnea_partials(k, *c), DERIVATIVE_CHUNK, q, qd, qdd)
     n = robot.nq
-    return _rows(d_q, batch, n, n), _rows(d_qd, batch, n, n)
+    d_q, d_qd = _in_batch_first_chunks(lambda *c: _world_derivatives(k, *c)[2:], DERIVATIVE_CHUNK, q, qd, qdd)
+    return d_q.reshape(*batch, n, n), d_qd.reshape(*batch, n, n)
 
 
 def _forward_dynamics_partials(k, q, qd, tau):
-    """qdd [n, M] and d qdd/dq, d qdd/dqd, d qdd/dtau = M^-1, each [n, n, M] (in cache-sized slices)."""
-    return _in_chunks(lambda *c: _forward_dynamics_partials_slice(k, *c), DERIVATIVE_CHUNK, q, qd, tau)
+    """qdd [M, n] and d qdd/dq, d qdd/dqd, d qdd/dtau = M^-1, each [M, n, n] (batch-first, in
+    cache-sized slices)."""
+    return _in_batch_first_chunks(lambda *c: _forward_dynamics_partials_slice(k, *c), DERIVATIVE_CHUNK, q, qd, tau)
 
 
 def _forward_dynamics_partials_slice(k, q, qd, tau):
     n = q.shape[0]
-    qdd, factor = _forward_dynamics(k, q, qd, tau)
-    d_q, d_qd = _rnea_partials(k, q, qd, qdd)
-    eye = torch.eye(n, dtype=q.dtype, device=q.device)[..., None].expand(n, n, q.shape[1])
-    solved = factor.solve(torch.cat((-d_q, -d_qd, eye), 1))
-    return qdd, solved[:, :n], solved[:, n : 2 * n], solved[:, 2 * n :]
+    qdd, factor, d_q, d_qd = _world_derivatives(k, q, qd, tau=tau)
+    eye = torch.eye(n, dtype=q.dtype, device=q.device).expand(q.shape[1], n, n)
+    solved = torch.cholesky_solve(torch.cat((-d_q, -d_qd, eye), -1), factor)
+    return qdd.T, solved[..., :n], solved[..., n : 2 * n], solved[..., 2 * n :]
 
 
 def forward_dynamics_derivatives(robot: RobotModel, q, qd, tau):
@@ -634,7 +817,7 @@ def forward_dynamics_derivatives(robot: RobotModel, q, qd, tau):
     batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
     n = robot.nq
     qdd, d_q, d_qd, d_tau = _forward_dynamics_partials(constants(robot), q, qd, tau)
-    return (_rows(qdd, batch, n), _rows(d_q, batch, n, n), _rows(d_qd, batch, n, n), _rows(d_tau, batch, n, n))
+    return (qdd.reshape(*batch, n), d_q.reshape(*batch, n, n), d_qd.reshape(*batch, n, n), d_tau.reshape(*batch, n, n))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -675,7 +858,7 @@ def _stage_jacobian(k, x: torch.Tensor, u: torch.Tensor):
     """xdot [2n, M] and the bottom rows of [A_c | B_c] batch-first, [M, n, 3n] = [dqdd/dq, dqdd/dqd, M^-1]."""
     n = u.shape[0]
     qdd, d_q, d_qd, d_tau = _forward_dynamics_partials(k, x[:n], x[n:], u)
-    return torch.cat((x[n:], qdd)), torch.cat((d_q, d_qd, d_tau), 1).permute(2, 0, 1)
+    return torch.cat((x[n:], qdd.T)), torch.cat((d_q, d_qd, d_tau), -1)
 
 
 # The RK4 Jacobian compositions run in scaled coordinates: with S = diag(I, h I, h I) on (q, qd, u),
@@ -698,15 +881,12 @@ def _scaled_bottom(k, x: torch.Tensor, u: torch.Tensor, dt: torch.Tensor) -> tor
 
 def _scaled_partials_slice(k, q, qd, tau, h):
     """One slice of ``_scaled_bottom``, batch-last inputs, h [1, M]: the scales are folded into the
-    right-hand sides of the solve, so that the result comes out scaled (batch-first for LAPACK's)."""
+    right-hand sides of the solve, so that the result comes out scaled, batch-first."""
     n = q.shape[0]
-    qdd, factor = _forward_dynamics(k, q, qd, tau)
-    d_q, d_qd = _rnea_partials(k, q, qd, qdd)
-    eye = torch.eye(n, dtype=q.dtype, device=q.device)[..., None]
-    rhs = torch.cat((d_q * (-h * h), d_qd * -h, eye * h), 1)  # [n, 3n, M]
-    if factor.lapack:
-        return torch.cholesky_solve(rhs.permute(2, 0, 1), factor.factor)
-    return _cholesky_solve(factor.factor, rhs).permute(2, 0, 1)
+    _, factor, d_q, d_qd = _world_derivatives(k, q, qd, tau=tau)
+    h = h.T[..., None]  # [M, 1, 1]
+    eye = torch.eye(n, dtype=q.dtype, device=q.device)
+    return torch.cholesky_solve(torch.cat((d_q * (-h * h), d_qd * -h, eye * h), -1), factor)
 
 
 def _scaled_stage(g: torch.Tensor, top: torch.Tensor, bottom: torch.Tensor) -> torch.Tensor:

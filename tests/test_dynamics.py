@@ -68,7 +68,8 @@ def _write_tree_robot(folder):
 
 
 def test_forward_dynamics_of_a_branched_tree_matches_pinocchio(tmp_path):
-    """The ABA's bookkeeping for several children per body and several leaves (the arm is a chain)."""
+    """The ABA's and the world-frame derivatives' bookkeeping for several children per body and several
+    leaves (the arm is a chain): joints on different branches do not act on each other."""
     from sydebo.robot import load_robot
 
     path = _write_tree_robot(tmp_path)
@@ -83,6 +84,14 @@ def test_forward_dynamics_of_a_branched_tree_matches_pinocchio(tmp_path):
     expected = np.stack([pinocchio.aba(model, data, q[k].numpy(), qd[k].numpy(), tau[k].numpy()) for k in range(40)])
     assert _relative_error(aba, expected) <= RELATIVE
     assert _relative_error(crba, expected) <= RELATIVE
+    d_q, d_qd = dynamics.rnea_derivatives(tree, q, qd, tau)
+    fd_q = dynamics.forward_dynamics_derivatives(tree, q, qd, tau)[1]
+    for k in range(0, 40, 7):
+        pinocchio.computeRNEADerivatives(model, data, q[k].numpy(), qd[k].numpy(), tau[k].numpy())
+        assert _relative_error(d_q[k], data.dtau_dq) <= RELATIVE and _relative_error(d_qd[k], data.dtau_dv) <= RELATIVE
+        pinocchio.computeABADerivatives(model, data, q[k].numpy(), qd[k].numpy(), tau[k].numpy())
+        assert _relative_error(fd_q[k], data.ddq_dq) <= RELATIVE
+    assert float(d_q[:, 1, 3].abs().max()) == 0.0  # joint 4 (on the other branch) does not move joint 2
 
 
 @pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")  # torch's make_dual setup
@@ -288,11 +297,13 @@ def test_batched_equals_per_sample_loop_and_any_leading_shape(robot, random_stat
     x, u = x[:12], u[:12]
     batched = dynamics.rk4_jacobians(robot, x, u, 0.01)
     grid = dynamics.rk4_jacobians(robot, x.reshape(3, 4, -1), u.reshape(3, 4, -1), 0.01)
+    # Round-off only: the small matrix products sum in a batch-size-dependent order (~1e-12 relative
+    # after the solves); a batching error would be O(1).
     for k in range(len(x)):
         single = dynamics.rk4_jacobians(robot, x[k], u[k], 0.01)
-        torch.testing.assert_close(batched[0][k], single[0], rtol=1e-13, atol=1e-13)
-        torch.testing.assert_close(batched[1][k], single[1], rtol=1e-13, atol=1e-13)
-    torch.testing.assert_close(grid[0].reshape(12, 14, 14), batched[0], rtol=1e-13, atol=1e-13)
+        torch.testing.assert_close(batched[0][k], single[0], rtol=1e-11, atol=1e-11)
+        torch.testing.assert_close(batched[1][k], single[1], rtol=1e-11, atol=1e-11)
+    torch.testing.assert_close(grid[0].reshape(12, 14, 14), batched[0], rtol=1e-11, atol=1e-11)
     # dt per sample broadcasts like the state
     dts = torch.linspace(0.005, 0.02, 12, dtype=torch.float64)
     stepped = dynamics.rk4_step(robot, x, u, dts)

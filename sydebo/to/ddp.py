@@ -18,9 +18,12 @@ ICRA 2020). One iteration:
    pred(alpha) = -(alpha g.d + alpha^2/2 d.H.d) + alpha mu ||d||_1, with g, H the cost gradient and
    (Gauss-Newton) Hessian; mu is raised when needed so that pred > 0 (Nocedal & Wright, eq. 18.36).
 
-The regulariser follows the paper code (Tassa's schedule): reg0 = 1, factor 1.6, range
-[1e-6, 1e10]; on success dreg = min(dreg/1.6, 1/1.6), reg *= dreg (0 below reg_min); on failure
-dreg = max(dreg*1.6, 1.6), reg = max(reg*dreg, reg_min); reg > reg_max means "diverged".
+The regulariser follows the paper code's schedule (Tassa's): factor 1.6, range [1e-6, 1e10]; on
+success dreg = min(dreg/1.6, 1/1.6), reg *= dreg (0 below reg_min); on failure dreg = max(dreg*1.6,
+1.6), reg = max(reg*dreg, reg_min); reg > reg_max means "diverged". It starts at reg0 = reg_min =
+1e-6, not the paper code's 1 (``reg_init=1.0`` restores it): damped by reg = 1 against torque
+weights of 0.005-0.05, the first steps are short and a joint-space reach takes 9 iterations instead
+of 5 (Crocoddyl starts at 1e-9 and takes 4-8), with the same converged cost (docs/to.md).
 
 A problem converges when its largest gap is <= ``tol_defect`` and either the model's expected cost
 decrease of a full step is <= ``tol_fun`` (absolute, as the paper code's tolFun), or the normalised
@@ -46,7 +49,8 @@ PAPER_STEP_SIZES = tuple(10.0 ** (-3.0 * i / 10) for i in range(11))  # 1 ... 1e
 
 @dataclasses.dataclass(frozen=True)
 class DDPOptions:
-    """DDP settings; defaults are the paper code's (notes §5.3/§9) except the iteration cap.
+    """DDP settings; defaults are the paper code's (notes §5.3/§9) except the iteration cap and the
+    initial regulariser (module docstring).
 
     ``line_search_chunks`` splits ``step_sizes`` into rounds: round 1 tries the first step sizes for
     every problem, later rounds only for problems still without an accepted step (the full step is
@@ -59,7 +63,7 @@ class DDPOptions:
     tol_fun: float = 1e-5
     tol_grad: float = 1e-5
     tol_defect: float = 1e-9
-    reg_init: float = 1.0
+    reg_init: float = 1e-6
     reg_factor: float = 1.6
     reg_min: float = 1e-6
     reg_max: float = 1e10

@@ -153,7 +153,7 @@ def test_admm_does_not_diverge_from_a_stage1_warm_start_far_outside_the_boxes(ro
     qg = torch.tensor([-2.534, 1.384, -1.202, 1.783, -1.299, -1.883, -2.244], dtype=torch.float64)
     problem = OCProblem(robot, torch.cat((q0, torch.zeros(7, dtype=torch.float64))),
                         torch.cat((qg, torch.zeros(7, dtype=torch.float64))), 50, 0.05)
-    stage1 = solve_ddp(problem, DDPOptions(max_iterations=30))
+    stage1 = solve_ddp(problem, DDPOptions(max_iterations=30, reg_init=1.0))  # the paper code's schedule, as that plan
     assert (stage1.x[0, :, 7:].abs().amax(0) / torch.as_tensor(robot.planning_limits.qd_max)).max() > 3
     inner = DDPOptions(max_iterations=1, reg_init=1e-6, tol_fun=1e-12, tol_grad=1e-12, multiplier_merit=True)
     result = solve_admm(problem, options=ADMMOptions(max_iterations=30, ddp=inner), warm_start=stage1)

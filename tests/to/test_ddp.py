@@ -53,9 +53,10 @@ def test_lq_from_an_infeasible_guess_closes_the_gaps_in_one_step():
 
 def test_lq_default_options_converge_to_the_riccati_solution():
     problem, data = _random_lq(seed=2)
-    # The paper's schedule starts at reg = 1, so it takes several (exact-model) iterations.
+    # Regularised steps (reg0 = 1e-6, then 0) on an exact model: the defaults stop on the cost
+    # decrease or the normalised gradient (1e-5), the tight solve only when both are ~0.
     loose = solve_ddp(problem)
-    tight = solve_ddp(problem, DDPOptions(tol_fun=1e-12))
+    tight = solve_ddp(problem, DDPOptions(tol_fun=1e-12, tol_grad=1e-12))
     assert loose.status == tight.status == ("converged",) * problem.B
     for b, (x_ref, u_ref, J_ref) in enumerate(_references(data)):
         # tol_fun bounds the expected cost decrease left, i.e. the distance to the optimal cost.
