@@ -81,9 +81,8 @@ def _rows(columns: torch.Tensor, batch: torch.Size, *trailing: int) -> torch.Ten
 
 # Working sets beyond the 2 MB per-core L2 cache slow every pass over memory, so large batches are
 # processed in slices (measured on the 2-core CPU: forward dynamics at B = 8192 1.8 us/state in
-# slices of 4096 against 2.4 us whole; derivatives 12 us in slices of 2048 against 19.6 us; after
-# the derivative recursion's [18, 6] transforms, whose [18, 14, M] products are the largest
-# temporaries, 15-17 us in slices of 512-1024 against 19-22 us in 2048, CPU time, interleaved).
+# slices of 4096 against 2.4 us whole; the world-frame derivatives' RK4 Jacobians at 6400 knots
+# 53-61 us/knot in slices of 1024, 51-59 in 2048, 60-121 in 512, CPU time, interleaved).
 FORWARD_CHUNK = 4096
 DERIVATIVE_CHUNK = 1024
 
@@ -115,8 +114,9 @@ def _in_batch_first_chunks(function, size: int, *columns: torch.Tensor):
 # motion transform and likewise for the force transform X(q)^T, so each is one product with a
 # constant [18, 6] = [A; B; C] and two multiply-adds (in place on the product): about 35 % less
 # time than ``spatial``'s two-step form (product, rotation of the rows, a select, and for forces a
-# second product) on the derivatives' [6, 14, M] tangents. The matrices are read off the
-# ``spatial`` transforms, so the maths is theirs.
+# second product), measured on the former derivative recursion's [6, 14, M] tangents. Used by the
+# RNEA and CRBA of the recorded path. The matrices are read off the ``spatial`` transforms, so the
+# maths is theirs.
 _AFFINE: dict[int, tuple] = {}
 
 
@@ -551,8 +551,9 @@ def _aba(k: ABAConstants, w: _ABAWorkspace) -> None:
 # with alpha_i = S_i x* H_i - Ydot_i S_i and beta_i = Y_i S_i (whose products beta_i . S_k, k <= i,
 # are the mass matrix). The same result as the tangent recursion of Carpentier & Mansard (RSS 2018),
 # derived here for this layout: no per-direction tangents, so O(n) spatial operations and one small
-# product per state for the O(n^2) pairs. Measured on the 2-core CPU (docs/dynamics.md): 2-3x faster
-# than differentiating RNEA along the 2n directions in body coordinates.
+# product per state for the O(n^2) pairs. Measured on the 2-core CPU (docs/dynamics.md): with the
+# mass matrix and qdd from the same pass, 7.5-8.7 us per state against 13-18 for RNEA differentiated
+# along the 2n directions in body coordinates plus CRBA; RK4 Jacobians 1.4-1.6x faster.
 #
 # Layout: component-first, [6 (or 3), ..., n, M]; every row of a vector is a contiguous [n, M]
 # slab, so the cross products below are six multiply-adds on slabs; sums over a subtree or over
