@@ -163,30 +163,42 @@ def throw_problem(robot, arm_x0, target, N: int, dt, box=RED_BLOCK, grasp_positi
 
 
 def push_problem(robot, arm_x0, box_position, box_target, N: int, dt, box=LARGE_BOX, arm_q_goal=None,
-                 config: ContactConfig = ContactConfig(), **weights) -> OCProblem:
+                 config: ContactConfig = ContactConfig(), direction=None, support_velocity=None, start_force=None,
+                 **weights) -> OCProblem:
     """A batch of push strokes (mode "push"): the TCP starts at rest against the box's rear face and
     pushes the box (centre ``box_position`` ``[B, 2]``, base frame, at rest) to ``box_target`` ``[B, 2]``.
 
-    The push direction is the TCP's approach axis (its x axis) projected on the table; the contact
-    point and height are where the TCP is at the start. ``arm_q_goal`` ``[B, 7]``: the stroke's end
-    pose (the query's), a weak running reference; default the start pose.
+    The push direction is ``direction`` ``[B or 1, 2]`` (base frame, normalised here; default the TCP's
+    approach axis, its x axis, projected on the table); the contact point and height are where the
+    TCP is at the start. ``support_velocity`` ``[B or 1, 2]``: the velocity of what the box slides on
+    (base frame; a conveyor belt), default 0. ``arm_q_goal`` ``[B, 7]``: the stroke's end pose (the
+    query's), the goal's q (weighted only through a ``Qf`` override: `push_weights` put none on q);
+    default the start pose. ``start_force`` ``[B or 1, 3]``: x0's lambda (n, t, z), which no interval
+    precedes, so only the solvers' start value; default the force that holds the box still at x0 (zero
+    on a static table; against a moving support it is the support's drag, which may lie outside the
+    friction cone).
     """
     x0, _, B = _arm_states(robot, arm_x0, None)
     dtype, device, n = robot.dtype, robot.device, robot.nq
     box_position = _rows(box_position, B, dtype, device, 2)
     box_target = _rows(box_target, B, dtype, device, 2)
     pose = frame_pose(robot, x0[:, :n], TCP_FRAME)
+    heading = pose[:, :2, 0] if direction is None else _rows(direction, B, dtype, device, 2)
     params = {"mass": _rows([[b.mass] for b in _boxes(box, B)], B, dtype, device),
               "table_friction": _rows([[config.table_friction]], B, dtype, device),
               "pusher_offset": torch.zeros(B, 3, dtype=dtype, device=device),
               "contact_offset": pose[:, :2, 3] - box_position, "contact_height": pose[:, 2:3, 3],
-              "push_direction": pose[:, :2, 0] / pose[:, :2, 0].norm(dim=-1, keepdim=True).clamp_min(1e-12)}
+              "push_direction": heading / heading.norm(dim=-1, keepdim=True).clamp_min(1e-12),
+              "support_velocity": _rows(np.zeros(2) if support_velocity is None else support_velocity, B, dtype, device, 2)}
     model = PushModel(robot, params, config)
     layout = model.layout()
     start = torch.zeros(B, model.nx, dtype=dtype, device=device)
     start[:, :2 * n] = x0
     start[:, layout["box_position"]] = box_position
-    start = _with_contact_force(model, start)
+    if start_force is None:
+        start = _with_contact_force(model, start)
+    else:
+        start[:, layout["lambda"]] = _rows(start_force, B, dtype, device, 3)
     goal = torch.zeros_like(start)
     goal[:, :n] = x0[:, :n] if arm_q_goal is None else _rows(arm_q_goal, B, dtype, device, n)
     goal[:, layout["box_position"]] = box_target

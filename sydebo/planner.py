@@ -5,17 +5,19 @@ optimisation, subtask by subtask.
       expand a node:  geometric query of all children (sydebo.query: waypoints, batched IK)
                       stage 1: ONE batched DDP solve per (mode, N) group of all children's segments
                       g = parent.g + J_path + J_discrete
-      at a goal:      stage 2: DDP-ADMM (joint, velocity and torque boxes) of every segment of the path,
-                      chained (each segment starts at the refined end of the previous one), warm-started
-                      from stage 1; a rejected path sends the search on to the next-best goal
+      at a goal:      stage 2: DDP-ADMM (joint, velocity and torque boxes; for a push stroke its contact
+                      mode's limits and friction cone) of every segment of the path, chained (each segment
+                      starts at the refined end of the previous one), warm-started from stage 1; a rejected
+                      path sends the search on to the next-best goal
     -> Plan (a sydebo.trajectory.RunData): one Segment per action, costs, subtasks, statistics, timings
 
-Contact modes: the query labels segments free / hold / push / throw. They are optimised as arm-only
-motion (``STAND_IN_MODES``; the contact modes of ``sydebo.to`` carry the object's state and are not built
-here), but in stage 2 a held box is part of the dynamics: carrying pieces use the arm with the box merged
-into its last link (`sydebo.robot.with_payload`), so τ carries the box, and every segment records λ, the
-gripper's wrench on the box it holds or pushes (`_wrenches`). `resolve_to_modes` gives the mapping
-(``Plan.metadata["to_modes"]``).
+Contact modes: the query labels segments free / hold / push / throw. Stage 1 (the paper's plain DDP edge
+costs) optimises every one as arm-only motion (``STAND_IN_MODES``). Stage 2 optimises a push stroke in the
+"push" contact mode of ``sydebo.to`` (``STAGE2_CONTACT_MODES``: arm, sliding box and contact force in the
+state, friction-cone block; `_Planner._refine_push`), and carrying pieces (hold, throw) as arm-only motion
+with the held box merged into the last link (`sydebo.robot.with_payload`), so in both τ carries the box.
+Every segment records λ, the gripper's wrench on the box it holds or pushes (`_wrenches`).
+`resolve_to_modes(robot, stage)` gives the mapping (``Plan.metadata["to_modes"]``, per stage).
 
 Every segment of the path is optimised, the stationary ones (gripper actions, waits) included, so each
 action's trajectory is the optimiser's dynamically consistent (x, u) and stage 1 and stage 2 cost the
@@ -37,23 +39,34 @@ from sydebo.query import GeometricQuery, MotionRequest, batch_segments, load_que
 from sydebo.query import Segment as QuerySegment
 from sydebo.query import MODES as QUERY_MODES
 from sydebo.records import load_rundata, write_run
-from sydebo.contact import box_model
+from sydebo.contact import box_model, push_problem, solve_contact
 from sydebo.dynamics import forward_dynamics, rnea
-from sydebo.kinematics import frame_jacobian
+from sydebo.kinematics import frame_jacobian, frame_pose, inverse_kinematics
 from sydebo.robot import RobotModel, load_robot, with_payload
 from sydebo.scenes import Scene, scene_to_dict
 from sydebo.search import EdgeCost, RefineResult, Root, SearchConfig, SearchResult, Solution, search_chain, search_subtask
 from sydebo.symbolic import problem_from_scene
 from sydebo.symbolic.errors import SymbolicError
 from sydebo.to import MODES as TO_MODES
-from sydebo.to.contact_models import ContactConfig, matrix_to_quaternion
+from sydebo.to.contact_blocks import FrictionConeBlock
+from sydebo.to.contact_models import TCP_FRAME, gripper_point, matrix_to_quaternion
+from sydebo.to.problem import PAPER_Q, PAPER_QF
 from sydebo.to import ADMMOptions, DDPOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm, solve_ddp
 from sydebo.trajectory import RunData, Segment
 
-# The TO mode each query mode is optimised as while its own mode cannot be built from a segment.
+# The TO mode each query mode is optimised as where its own mode is not built: stage 1 batches arm-only
+# DDP (the paper's plain DDP edge costs), so there every query mode is free arm motion.
 STAND_IN_MODES = {"free": "free", "hold": "free", "push": "free", "throw": "free"}
+# Query modes that stage 2 optimises in their own contact mode of `sydebo.to` (built by `sydebo.contact`).
+# Hold and throw stay arm-only there, with the held box merged into the arm (`_Planner._carrying`).
+STAGE2_CONTACT_MODES = ("push",)
 # Query modes in which the action's box moves with the gripper.
 _CARRYING_MODES = {"hold", "throw"}
+# Running weight (N^-2) on the contact force of a push stroke in stage 2 (`_Planner._refine_push`).
+PUSH_FORCE_WEIGHT = 1.0
+# How far (m) a refined piece may come below its allowed clearance (`_Planner._clearance`): the arm drifts up
+# to 2.9 mm while the fingers open on a placed box (measured on the clutter plan's releases).
+CLEARANCE_TOLERANCE = 0.005
 
 ProgressFn = Callable[[str, dict], None]
 
@@ -103,11 +116,14 @@ class PlannerConfig:
     trajectories, whose segments start at the query's nominal states, so they are not continuous to
     1e-9). ``query``: a query config name or path (None: the scene scenario's built-in one).
     ``dt`` / ``knots_per_segment``: override the query's discretisation (quick runs: dt 0.05).
+    ``push_admm_iterations``: stage 2's ADMM iteration cap for push strokes (the rest of ``admm``
+    applies): the contact force converges more slowly than free motion (docs/planner.md).
     """
 
     search: SearchConfig = SearchConfig()
     ddp: DDPOptions = DDPOptions()
     admm: ADMMOptions = ADMMOptions()
+    push_admm_iterations: int = 1000
     refine: bool = True
     query: str | None = None
     dt: float | None = None
@@ -118,6 +134,9 @@ class PlannerConfig:
             raise PlannerConfigError(f"refine must be true or false, got {self.refine!r}")
         if self.dt is not None and not (isinstance(self.dt, (int, float)) and self.dt > 0):
             raise PlannerConfigError(f"dt must be a positive number or null, got {self.dt!r}")
+        if isinstance(self.push_admm_iterations, bool) or not (isinstance(self.push_admm_iterations, int)
+                                                                 and self.push_admm_iterations >= 1):
+            raise PlannerConfigError(f"push_admm_iterations must be a positive integer, got {self.push_admm_iterations!r}")
         if self.knots_per_segment is not None and not (isinstance(self.knots_per_segment, int) and self.knots_per_segment >= 1):
             raise PlannerConfigError(f"knots_per_segment must be a positive integer or null, got {self.knots_per_segment!r}")
 
@@ -145,18 +164,23 @@ class PlannerConfig:
     def to_dict(self) -> dict[str, Any]:
         admm = _plain(self.admm)
         admm["ddp"], admm["stage1"] = _plain(self.admm.ddp), _plain(self.admm.stage1)
-        return {"search": self.search.to_dict(), "ddp": _plain(self.ddp), "admm": admm, "refine": self.refine,
+        return {"search": self.search.to_dict(), "ddp": _plain(self.ddp), "admm": admm,
+                "push_admm_iterations": self.push_admm_iterations, "refine": self.refine,
                 "query": self.query, "dt": self.dt, "knots_per_segment": self.knots_per_segment}
 
 
-def resolve_to_modes(robot: RobotModel) -> dict[str, str]:
-    """Query mode -> the TO mode it is optimised as: itself when registered with the arm-only state
-    (q, qd), else its stand-in (``STAND_IN_MODES``; module docstring)."""
+def resolve_to_modes(robot: RobotModel, stage: int = 1) -> dict[str, str]:
+    """Query mode -> the TO mode it is optimised as in ``stage`` (1: edge costs, 2: refinement): itself
+    when registered with the arm-only state (q, qd), or in stage 2 when it is one of
+    ``STAGE2_CONTACT_MODES`` and registered; else its stand-in (``STAND_IN_MODES``; module docstring)."""
+    if stage not in (1, 2):
+        raise ValueError(f"stage must be 1 or 2, got {stage!r}")
     modes = {}
     for mode in QUERY_MODES:
         spec = TO_MODES.get(mode)
         arm_only = spec is not None and set(spec.state_layout(robot)) == {"q", "qd"}
-        modes[mode] = mode if arm_only else STAND_IN_MODES[mode]
+        contact = stage == 2 and spec is not None and mode in STAGE2_CONTACT_MODES
+        modes[mode] = mode if arm_only or contact else STAND_IN_MODES[mode]
     return modes
 
 
@@ -173,9 +197,25 @@ class Payload:
 
 
 @dataclasses.dataclass(frozen=True)
+class PushContact:
+    """Stage 2 of a push stroke beyond the arm state (the push mode's box and contact force), robot base
+    frame: ``box_position [N+1, 2]`` (the box centre, at height ``box_height``), ``lam [N+1, 3]`` (the
+    gripper's force on the box in the contact frame (n, t, z); knot k+1 holds interval k's), ``frame``
+    (rows n, t, z in base axes), the largest friction-cone violation over the intervals (N) and the
+    record's ``spec`` (the box, the model's parameters, the box target, the arm's end reference)."""
+
+    box_position: torch.Tensor
+    box_height: float
+    lam: torch.Tensor
+    frame: torch.Tensor
+    friction_violation: float
+    spec: Mapping[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
 class SegmentSolution:
-    """One query segment's optimised trajectory: ``x [N+1, 14]``, ``u [N, 7]``, its J, solver status,
-    largest dynamics gap and (stage 2) ADMM iterations and residual histories per block."""
+    """One query segment's optimised trajectory: ``x [N+1, 14]`` (the arm's), ``u [N, 7]``, its J, solver
+    status, largest dynamics gap and (stage 2) ADMM iterations and residual histories per block."""
 
     segment: QuerySegment
     to_mode: str
@@ -189,6 +229,8 @@ class SegmentSolution:
     limit_excess: Mapping[str, float] = dataclasses.field(default_factory=dict)
     warm_start: str | None = None  # stage 2: "stage1" or "cubic" (`_Planner._refine_segment`)
     payload: "Payload | None" = None  # stage 2 of a carrying piece: the arm with the held box merged in
+    contact: PushContact | None = None  # stage 2 of a push stroke: the push mode's box and contact force
+    clearance: Mapping[str, Any] | None = None  # stage 2: the knots' least clearance (`_Planner._clearance`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -299,7 +341,7 @@ class _Planner:
         query_config = dataclasses.replace(query_config, timing=timing, ik=dataclasses.replace(query_config.ik, seed=seed))
         self.robot, self.config, self.progress = robot, config, progress
         self.query = GeometricQuery(scene, robot, query_config)
-        self.modes = resolve_to_modes(robot)
+        self.modes, self.refine_modes = resolve_to_modes(robot, 1), resolve_to_modes(robot, 2)
         self.blocks = default_blocks(robot)
         self.events: list[dict[str, Any]] = []
         self.counts = {"stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
@@ -374,10 +416,18 @@ class _Planner:
                         return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
                                                   f"infeasible: {short}")
                     carrying = carried is not None and piece.segment.mode in _CARRYING_MODES
-                    refined = self._refine_segment(piece, x, self._carrying(carried) if carrying else None)
+                    if self.refine_modes[piece.segment.mode] == "push" and piece.segment.box is not None:
+                        refined = self._refine_push(piece, x, parent.world[0], stage1.request)
+                    else:
+                        refined = self._refine_segment(piece, x, self._carrying(carried) if carrying else None)
                     if refined.status != "converged":
                         return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
                                                   f"DDP-ADMM ended {refined.status}")
+                    refined = dataclasses.replace(refined, clearance=self._clearance(refined, parent.world[0]))
+                    too_close = _too_close(refined)
+                    if too_close:
+                        return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
+                                                  f"{too_close}")
                     pieces.append(refined)
                     x = refined.x[-1]
                 edge = EdgeSolution(stage1.request, tuple(pieces), stage=2)
@@ -427,6 +477,130 @@ class _Planner:
                                float(result.defect[0]), int(result.admm_iterations[0]), residuals,
                                self._limit_excess(result.x[0], result.u[0]), warm_start, payload)
 
+    def _refine_push(self, piece: SegmentSolution, x0: torch.Tensor, world, request: MotionRequest) -> SegmentSolution:
+        """DDP-ADMM of a push stroke in the "push" contact mode (`sydebo.contact.push_problem`, solved by
+        `solve_contact` with its blocks: contact limits and the friction cone), from the refined arm state
+        ``x0``; ``world``: the world before the action, ``request``: the push's query answer.
+
+        Robot base frame throughout (the model's kinematics are the base's): the box centre where it is
+        when the stroke starts (``world.box_pose``), its target where the query's stroke end puts it (the
+        centre of the box's pose in ``request.world``, over the bin), the push direction the query's (the
+        stroke target's approach axis on the table, exact, where the IK solution's axis is only within the
+        IK's rotation tolerance), the support's velocity the box's (a belt box slides on the moving belt).
+        The contact is rigid from the stroke's start at the TCP's offset from the box then: the query
+        starts the stroke ``push.standoff`` behind the box's face, a gap the model does not close, so the
+        arm ends that much short of the segment's IK goal (`_push_end_q`). The box starts at rest (a belt
+        box moves 0.033 m/s along the belt: the contact stops it). x0's λ is 0: the gripper does not
+        touch the box before the stroke (the force holding a belt box still, the belt's drag alone, lies
+        outside the friction cone; only intervals' forces are recorded).
+
+        Weights (`push_stroke_weights`): the push mode's box terms, and on the arm the free mode's paper
+        weights on q̇ (running 100, terminal 1e3) and on the terminal q (1e6, toward `_push_end_q`), so
+        the arm ends at rest in the pose the next segment (the lift) expects, not wherever the torque
+        weights leave its redundancy (the box fixes 3 of its 7 freedoms). No running q term: pulling
+        toward the end pose in joint space swerved the box 4.5 cm sideways and back on the conveyor
+        stroke. A running weight ``PUSH_FORCE_WEIGHT`` on λ: the model lets the arm lean on the box for
+        free (the table's load is not modelled; stage 1 in the push mode leaned 40 N), and without it
+        the cone was active at every knot and ADMM needed twice the iterations (docs/planner.md).
+
+        Warm start: the stage-1 arm solution (free motion) lifted to the push state (`_lift_to_push`);
+        if that does not converge, the cubic joint-space interpolation to the end pose, lifted the same
+        way. ADMM runs up to ``PlannerConfig.push_admm_iterations`` iterations."""
+        segment, robot = piece.segment, self.robot
+        nq = robot.nq
+        base_inverse = self.query.base_inverse
+        rotation = base_inverse[:3, :3]
+        start = base_inverse @ world.box_pose(segment.box, segment.t_start)
+        target = base_inverse @ request.world.boxes[segment.box].pose
+        direction = rotation @ segment.target[:3, 0]
+        support = rotation @ np.asarray(world.boxes[segment.box].velocity, dtype=float)
+        box = box_model(self.query.scene.box(segment.box).size)
+        Q, Qf = push_stroke_weights(robot)
+        args = (robot, x0, start[:2, 3], target[:2, 3], segment.N, segment.dt)
+        options = dict(box=box, direction=direction[:2], support_velocity=support[:2], start_force=np.zeros(3))
+        problem = push_problem(*args, arm_q_goal=self._push_end_q(push_problem(*args, **options), segment.goal_q),
+                               Q=Q, Qf=Qf, **options)
+        x_stage1 = piece.x.clone()
+        x_stage1[0] = x0  # the stage-1 solution started at the query's nominal state
+        result = self._admm_push(problem, *_lift_to_push(problem, x_stage1, piece.u))
+        warm_start = "stage1"
+        if result.status[0] != "converged":
+            self.counts["stage2_cubic_restarts"] += 1
+            arm = OCProblem(robot, x0, problem.x_goal[0, :2 * nq], segment.N, segment.dt)
+            x_cubic, u_cubic = cubic_warm_start(arm)
+            result, warm_start = self._admm_push(problem, *_lift_to_push(problem, x_cubic[0], u_cubic[0])), "cubic"
+        layout, x = problem.model.layout(), result.x[0]
+        cone = FrictionConeBlock(name="friction", variable="x", component="lambda", rho=0.0,
+                                 mu=problem.model.config.gripper_friction)
+        lam = x[:, layout["lambda"]]
+        params = problem.model.params
+        contact = PushContact(
+            box_position=x[:, layout["box_position"]], box_height=float(start[2, 3]), lam=lam,
+            frame=problem.model.contact_frame(params)[0],
+            friction_violation=float(cone.violation(lam[None, 1:])[0].max()),
+            spec={"box": segment.box, "frame": "base", "target": target[:2, 3].tolist(),
+                  "end_q": problem.x_goal[0, :nq].tolist(), **{name: value[0].tolist() for name, value in params.items()}})
+        residuals = {name: history[:, 0].detach().cpu().numpy() for name, history in result.residuals.items()}
+        arm_x = x[:, :2 * nq]
+        return SegmentSolution(segment, "push", arm_x, result.u[0], float(result.cost[0]), result.status[0],
+                               float(result.defect[0]), int(result.admm_iterations[0]), residuals,
+                               self._limit_excess(arm_x, result.u[0], robot.contact_limits or robot.planning_limits),
+                               warm_start, None, contact)
+
+    def _clearance(self, refined: SegmentSolution, world) -> dict[str, Any] | None:
+        """How close a refined piece's knots come to the scene (`GeometricQuery.clearance`: the gripper's hull
+        and, in hold/throw pieces, the held box, over tables, the belt, bin rims and other boxes' tops;
+        ``world``: the world before the action): the least clearance (m) with its obstacle, part, world
+        point and time, and the least it may be (``allowed``, `_too_close`). None without a clearance
+        config or when no knot is over an obstacle.
+
+        Allowed: the query's margin on the moves whose straight joint paths it checks (``Segment.checked``:
+        transfer moves, transits, the throw's pieces), 0 on the others (they leave or reach a contact: a
+        lift, a descent to a grasp or placement, a gripper action), and never more than the piece's own
+        first or last knot has (a lift starts with the box on the table, a placement ends 5 mm above it),
+        less ``CLEARANCE_TOLERANCE``. The query checks straight joint paths between waypoints; the refined
+        trajectory is not straight (velocity boxes, warm starts), and a waypoint pair on two IK branches
+        gives a path the query never sees: the clutter plan's box_4 lift turned the wrist 2.6 rad and swept
+        the box 18 cm below the tables' top."""
+        if self.query.config.clearance is None:
+            return None
+        s = refined.segment
+        held = world.held if s.mode in _CARRYING_MODES else None
+        poses = self.query.tcp_pose(refined.x[:, :self.robot.nq])
+        t0, t1 = s.t_start, s.t_start + s.duration
+
+        def lowest(subset):
+            return self.query.clearance(subset, world, t0, t1, held, exclude={s.box})
+
+        gap, obstacle, point, part, knot = lowest(poses)
+        if obstacle is None:
+            return None
+        required = self.query.config.clearance.margin if s.checked else 0.0
+        allowed = min(required, lowest(poses[:1])[0], lowest(poses[-1:])[0]) - CLEARANCE_TOLERANCE
+        return {"clearance": gap, "allowed": allowed, "obstacle": obstacle, "part": part,
+                "point": [float(v) for v in point], "t": t0 + knot * s.dt}
+
+    def _push_end_q(self, problem: OCProblem, goal_q: torch.Tensor) -> torch.Tensor:
+        """The arm pose that ends a push stroke with the box on its target: the TCP where the rigid contact
+        puts it (the box target plus the start's contact offset, at the contact height), oriented as at
+        the segment's IK goal ``goal_q``; IK seeded there (a 6 cm move back on the conveyor stroke). IK's
+        best q is used even if it misses the tight tolerance: it is a cost reference, not a constraint."""
+        params = problem.model.params
+        pose = frame_pose(self.robot, goal_q, TCP_FRAME)
+        desired = pose.clone()
+        box_target = problem.x_goal[0, problem.layout_slice("x", "box_position")]
+        desired[:2, 3] = box_target + params["contact_offset"][0]
+        desired[2, 3] = params["contact_height"][0, 0]
+        return inverse_kinematics(self.robot, desired, TCP_FRAME, q_seed=goal_q, n_seeds=1, position_tolerance=1e-6,
+                                  rotation_tolerance=1e-6).q
+
+    def _admm_push(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
+        options = dataclasses.replace(self.config.admm, max_iterations=self.config.push_admm_iterations)
+        result = solve_contact(problem, options=options, x_init=x_init[None], u_init=u_init[None])
+        self.counts["stage2_admm_calls"] += 1
+        self.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
+        return result
+
     def _carrying(self, held) -> "Payload":
         """The arm with ``held`` (a `HeldBox`) merged into the link carrying the TCP (`with_payload`): the
         rigid grasp as a composite body. Box mass and inertia: the notes' box models, matched by size
@@ -447,10 +621,11 @@ class _Planner:
         self.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
         return result
 
-    def _limit_excess(self, x: torch.Tensor, u: torch.Tensor) -> dict[str, float]:
-        """How far the dynamics-consistent (x, u) leaves each box, relative to its bound (0: inside).
-        ADMM keeps x̄, ū inside and x within its primal tolerance of them, so x may leave by that much."""
-        limits, nq = self.robot.planning_limits, self.robot.nq
+    def _limit_excess(self, x: torch.Tensor, u: torch.Tensor, limits=None) -> dict[str, float]:
+        """How far the dynamics-consistent (x, u) leaves each box, relative to its bound (0: inside;
+        ``limits``: the boxes it was solved with, default the planning limits). ADMM keeps x̄, ū inside and
+        x within its primal tolerance of them, so x may leave by that much."""
+        limits, nq = limits or self.robot.planning_limits, self.robot.nq
         pairs = {"q": (x[:, :nq], limits.q_max), "qd": (x[:, nq:], limits.qd_max), "tau": (u, limits.tau_max)}
         return {name: float(((value.abs() - bound) / bound).clamp_min(0).max()) for name, (value, bound) in pairs.items()}
 
@@ -458,6 +633,46 @@ class _Planner:
         self.counts["stage2_rejections"] += 1
         self._emit("refine", actions=len(path) - 1, accepted=False, reason=reason)
         return RefineResult(False, reason=reason)
+
+
+def _too_close(piece: SegmentSolution) -> str | None:
+    """Why a refined piece passes too close to the scene (`_Planner._clearance`), or None."""
+    c = piece.clearance
+    if c is None or c["clearance"] >= c["allowed"]:
+        return None
+    where = ", ".join(f"{v:.3f}" for v in c["point"])
+    return (f"{c['part']} comes within {c['clearance']:.3f} m of {c['obstacle']} at t = {c['t']:.2f} s (world {where}; "
+            f"allowed {c['allowed']:.3f} m, refined trajectory)")
+
+
+def push_stroke_weights(robot: RobotModel) -> tuple[torch.Tensor, torch.Tensor]:
+    """(Q, Qf) diagonals of a stage-2 push stroke (`_Planner._refine_push`): the push mode's
+    (`sydebo.to.contact_modes.push_weights`: terminal box position 1e6, box velocity 1e3) with the free
+    mode's paper weights on q̇ (running and terminal) and on the terminal q, and ``PUSH_FORCE_WEIGHT`` on
+    λ (running)."""
+    spec = TO_MODES["push"]
+    layout = spec.state_layout(robot)
+    Q, _, Qf = (w.clone() for w in spec.default_weights(robot))
+    Q[layout["qd"]], Q[layout["lambda"]] = PAPER_Q[1], PUSH_FORCE_WEIGHT
+    Qf[layout["q"]], Qf[layout["qd"]] = PAPER_QF
+    return Q, Qf
+
+
+def _lift_to_push(problem: OCProblem, x_arm: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """An arm trajectory (x ``[N+1, 14]``, u ``[N, 7]``) as a warm start of a one-problem push batch: the
+    box at the TCP's start offset, moving with it, λ of knot k+1 the model's interval force from knot k
+    (knot 0: the problem's x0)."""
+    model, robot = problem.model, problem.robot
+    layout, params, n = model.layout(), model.params, robot.nq
+    q, qd = x_arm[:, :n], x_arm[:, n:]
+    point, _, jacobian, _, _, _ = gripper_point(robot, q, qd, params["pusher_offset"].expand(q.shape[0], 3))
+    x = x_arm.new_zeros(x_arm.shape[0], model.nx)
+    x[:, :2 * n] = x_arm
+    x[:, layout["box_position"]] = point[:, :2] - params["contact_offset"]
+    x[:, layout["box_velocity"]] = (jacobian @ qd[..., None])[:, :2, 0]
+    x[0] = problem.x0[0]
+    x[1:, layout["lambda"]] = model.step(x[None, :-1], u[None], problem.dt[:, None])[0, :, layout["lambda"]]
+    return x, u
 
 
 def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subtask: int, discrete_cost: float,
@@ -470,8 +685,8 @@ def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subt
     the refined trajectory left it, not at the query's nominal slot. During a grasp it stands at its pose
     when the fingers have closed, during a release at its pose when they open (the arm is not exactly
     still in those stationary segments: ~1 mm); a thrown box flies ballistically after the release; a
-    pushed box keeps its pose relative to the TCP from the stroke's start (`parent_world`: the world before
-    the action)."""
+    pushed box is the push mode's box state (stage 2; in a stage-1 plan it keeps its pose relative to the
+    TCP from the stroke's start). ``parent_world``: the world before the action."""
     t, x, u, gripper, residuals, pieces, wrenches = [], [], [], [], {}, [], []
     width = gripper_start
     for i, piece in enumerate(edge.segments):
@@ -480,16 +695,21 @@ def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subt
         t.append(s.t_start + np.arange(s.N + 1)[first:] * s.dt)
         x.append(piece.x.detach().cpu().numpy()[first:])
         u.append(piece.u.detach().cpu().numpy())
-        wrenches.append(_wrenches(piece, parent_world, planner))
+        wrenches.append(_wrenches(piece, planner))
         # the finger command moves linearly from the previous opening to this piece's over the piece
         gripper.append(np.linspace(width, s.gripper_width, s.N + 1)[first:])
         width = s.gripper_width
         residuals.update({f"{s.name}/{block}": history for block, history in piece.residuals.items()})
-        pieces.append({"name": s.name, "mode": s.mode, "to_mode": piece.to_mode, "N": s.N, "dt": s.dt,
+        pieces.append({"name": s.name, "mode": s.mode, "to_mode": piece.to_mode, "N": s.N, "dt": s.dt, "checked": s.checked,
                        "status": piece.status, "cost": piece.cost, "defect": piece.defect,
                        "admm_iterations": piece.admm_iterations, "warm_start": piece.warm_start,
                        "payload": None if piece.payload is None else dict(piece.payload.spec),
-                       "limit_excess": dict(piece.limit_excess)})
+                       "limit_excess": dict(piece.limit_excess),
+                       "clearance": None if piece.clearance is None else dict(piece.clearance)})
+        if piece.contact is not None:
+            friction = piece.residuals.get("friction")
+            pieces[-1].update(contact=dict(piece.contact.spec), friction_violation=piece.contact.friction_violation,
+                              friction_residual=None if friction is None or not len(friction) else float(friction[-1]))
     x = np.concatenate(x)
     statuses = {p["status"] for p in pieces}
     request = edge.request
@@ -511,7 +731,17 @@ def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subt
     elif request.action.verb == "push":
         name = request.action.box
         start = parent_world.box_pose(name, edge.segments[0].segment.t_start)
-        boxes[name] = tcp @ (np.linalg.inv(tcp[0]) @ start)
+        boxes[name] = tcp @ (np.linalg.inv(tcp[0]) @ start)  # stage 1: the box keeps its pose to the TCP
+        pushed = [i for i, p in enumerate(edge.segments) if p.contact is not None]
+        if pushed:  # stage 2: the push mode's box state, at rest before and after the stroke
+            box = np.broadcast_to(start, boxes[name].shape).copy()
+            knot = sum(p.segment.N for p in edge.segments[:pushed[0]])
+            for i in pushed:
+                contact, N = edge.segments[i].contact, edge.segments[i].segment.N
+                box[knot:knot + N + 1] = _pushed_box_poses(contact, start, planner.query)
+                box[knot + N + 1:] = box[knot + N]
+                knot += N
+            boxes[name] = box
     object_poses = {}
     for name, box in boxes.items():
         quaternion = matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(box[:, :3, :3]))).numpy()
@@ -525,17 +755,28 @@ def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subt
                          "pieces": pieces})
 
 
-def _wrenches(piece: SegmentSolution, parent_world, planner: "_Planner") -> np.ndarray:
+def _pushed_box_poses(contact: PushContact, start: np.ndarray, query: GeometricQuery) -> np.ndarray:
+    """World poses ``[N+1, 4, 4]`` of a pushed box from the push mode's box state (base-frame centre xy at
+    the stroke's box height; the yaw stays as at ``start``, its world pose when the stroke begins)."""
+    position = contact.box_position.detach().cpu().numpy()
+    local = np.broadcast_to(query.base_inverse @ start, (position.shape[0], 4, 4)).copy()
+    local[:, :2, 3] = position
+    local[:, 2, 3] = contact.box_height
+    return query.base @ local
+
+
+def _wrenches(piece: SegmentSolution, planner: "_Planner") -> np.ndarray:
     """λ of a piece, ``[N, 6]`` per interval: the wrench (force N; torque N m, about the TCP, world axes)
-    the gripper applies to the box it holds or pushes; zeros without contact.
+    the gripper applies to the box it holds or pushes; zeros where the optimiser had no contact (free
+    pieces, and every stage-1 piece: stage 1 is arm-only).
 
     Carrying (the piece optimised with the box merged into the arm, `_Planner._carrying`): the torques
     beyond the bare arm's inverse dynamics at the same motion, Δτ = τ − RNEA_arm(q, q̇, q̈) with q̈ the
     loaded arm's forward dynamics, are Jᵀ λ for the TCP Jacobian J (6 × 7, full rank away from
-    singularities): λ = (Jᵀ)⁺ Δτ, exactly the box's m (a − g) and its torque. Pushing (optimised as free
-    arm motion, so τ does not carry it): the force that slides the box with the TCP on its support,
-    m a + μ m g v̂ (Coulomb, μ = `ContactConfig.table_friction`, v relative to the support, horizontal).
-    """
+    singularities): λ = (Jᵀ)⁺ Δτ, exactly the box's m (a − g) and its torque. Pushing (stage 2 in the
+    push mode, `_Planner._refine_push`): the model's contact force of each interval (x_{k+1}'s λ, in the
+    contact frame n, t, z) in world axes, with its torque about the TCP from the contact point's offset
+    (zero: `push_problem` pushes at the TCP)."""
     s, robot = piece.segment, planner.robot
     lam = np.zeros((s.N, 6))
     nq = robot.nq
@@ -548,16 +789,12 @@ def _wrenches(piece: SegmentSolution, parent_world, planner: "_Planner") -> np.n
         jacobian = frame_jacobian(robot, q, planner.query.config.ik.frame)  # base axes
         local = torch.linalg.lstsq(jacobian.mT, extra[..., None]).solution[..., 0].cpu().numpy()
         lam = np.concatenate((local[:, :3] @ rotation.T, local[:, 3:] @ rotation.T), 1)
-    elif s.mode == "push" and s.box is not None:
-        mass = box_model(planner.query.scene.box(s.box).size).mass
-        jacobian = frame_jacobian(robot, x[:, :nq], planner.query.config.ik.frame)
-        velocity = (jacobian[:, :3] @ x[:, nq:, None])[..., 0].cpu().numpy() @ rotation.T  # TCP = box, world
-        velocity[:, 2] = 0.0
-        relative = velocity - parent_world.boxes[s.box].velocity  # to the support (the belt moves)
-        acceleration = np.diff(velocity, axis=0) / s.dt
-        speed = np.linalg.norm(relative[:-1], axis=1, keepdims=True)
-        sliding = np.where(speed > 1e-9, relative[:-1] / np.maximum(speed, 1e-300), 0.0)
-        lam[:, :3] = mass * (acceleration + ContactConfig().table_friction * planner.query.config.gravity * sliding)
+    elif piece.contact is not None:
+        contact = piece.contact
+        force = (contact.lam[1:, None, :] @ contact.frame)[:, 0].detach().cpu().numpy() @ rotation.T
+        offset = np.asarray(contact.spec["pusher_offset"])
+        lever = planner.query.tcp_pose(x[:-1, :nq])[:, :3, :3] @ offset  # contact point - TCP, world
+        lam = np.concatenate((force, np.cross(lever, force)), 1)
     return lam
 
 
@@ -618,9 +855,9 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     search_config = dataclasses.replace(config.search, n_solutions=n_solutions)
     robot = robot or load_robot(scene.robot.model)
     started = time.perf_counter()
-    to_modes = resolve_to_modes(robot)
+    to_modes = {f"stage{k}": resolve_to_modes(robot, k) for k in ((1, 2) if config.refine else (1,))}
     metadata = {"to_modes": to_modes, "decompose": decompose, "n_solutions": n_solutions,
-                "stand_in_modes": sorted(m for m, t in to_modes.items() if m != t)}
+                "stand_in_modes": {stage: sorted(m for m, t in modes.items() if m != t) for stage, modes in to_modes.items()}}
     common = dict(scene=scene.name, config=config.to_dict(), scene_data=scene_to_dict(scene), seed=seed)
 
     try:

@@ -13,10 +13,13 @@ import torch
 
 from sydebo.dynamics import rk4_step
 from sydebo.planner import Plan, PlannerConfig, PlannerConfigError, plan, resolve_to_modes
-from sydebo.scenes import generate_clutter_scene, generate_conveyor_scene, load_scene
+from sydebo.query.geometry import base_pose
+from sydebo.scenes import generate_clutter_scene, generate_conveyor_scene, load_scene, scene_from_dict
 from sydebo.search import SearchConfig
 from sydebo.symbolic import problem_from_scene
 from sydebo.to import DDPOptions
+
+from planner_helpers import PUSH_TORQUE_TOLERANCE, push_torque_residuals
 
 QUICK = PlannerConfig(dt=0.05, ddp=DDPOptions(max_iterations=30))
 QUICK_YAML = Path(__file__).resolve().parents[1] / "experiments/configs/planner_quick.yaml"
@@ -77,13 +80,17 @@ def test_segments_are_continuous(refined):
 def interval_models(segment, robot, pin_model):
     """Per interval of a joined segment: (our model, Pinocchio model) it was optimised with: the bare arm,
     or for a carrying piece the arm with its recorded payload merged in (Pinocchio: the payload's inertia
-    added to the TCP link's, built independently of `with_payload`)."""
+    added to the TCP link's, built independently of `with_payload`); None for a push piece (the push mode:
+    arm, box and contact force; `check_dynamics_per_knot` checks its torques with the recorded force)."""
     import pinocchio
 
     from sydebo.robot import with_payload
 
     models, cache = [], {}
     for piece in segment.info["pieces"]:
+        if piece["to_mode"] == "push":
+            models += [None] * piece["N"]
+            continue
         spec = piece["payload"]
         key = None if spec is None else repr(spec)
         if key not in cache:
@@ -103,7 +110,9 @@ def interval_models(segment, robot, pin_model):
 
 def check_dynamics_per_knot(plan_, robot, pin_model, pin_data, every: int = 4) -> None:
     """Knot by knot: our RK4 and an independent Pinocchio-ABA RK4 from each knot reach the next, each with
-    the model the interval was optimised with (`interval_models`).
+    the model the interval was optimised with (`interval_models`). Push intervals (the arm coupled to the
+    box through the contact force, which the segment records per interval but not per RK4 stage): their
+    torques are the arm's inverse dynamics plus J_pᵀ f (`planner_helpers.push_torque_residuals`).
 
     A whole segment re-simulated open loop is not a usable check: the free arm amplifies a 1e-9
     perturbation to ~0.2 rad in 4 s (docs/planner.md), so it measures the arm's instability, not the plan.
@@ -118,18 +127,25 @@ def check_dynamics_per_knot(plan_, robot, pin_model, pin_data, every: int = 4) -
         k1 = f(x); k2 = f(x + dt / 2 * k1); k3 = f(x + dt / 2 * k2); k4 = f(x + dt * k3)
         return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-    worst_ours = worst_pin = 0.0
+    worst_ours = worst_pin = worst_push = 0.0
+    base = base_pose(scene_from_dict(plan_.scene_data))
     for s in plan_.segments:
         x = np.hstack([s.q, s.qd])
         models = interval_models(s, robot, pin_model)
         assert len(models) == s.n_intervals
+        pushing = [k for k, m in enumerate(models) if m is None]
+        if pushing:
+            worst_push = max(worst_push, push_torque_residuals(s, pushing, base, pin_model, pin_data)[0].max())
         for k in range(s.n_intervals):
+            if models[k] is None:
+                continue
             ours = rk4_step(models[k][0], torch.from_numpy(x[k]), torch.from_numpy(s.tau[k]), float(s.dt[k])).numpy()
             worst_ours = max(worst_ours, np.abs(ours - x[k + 1]).max())
             if k % every == 0:  # every few intervals keeps Pinocchio's Python loop short
                 worst_pin = max(worst_pin, np.abs(pin_rk4(models[k][1], x[k], s.tau[k], s.dt[k]) - x[k + 1]).max())
     assert worst_ours <= 1e-8
     assert worst_pin <= 1e-6
+    assert worst_push <= PUSH_TORQUE_TOLERANCE
 
 
 def check_limits(plan_, robot) -> None:
@@ -185,13 +201,14 @@ def test_held_boxes_are_recorded_and_end_on_their_tables(scene, refined):
 
 
 def test_plan_metadata_statistics_and_modes(refined, robot):
-    modes = resolve_to_modes(robot)
-    assert modes["free"] == "free"
+    modes = {f"stage{k}": resolve_to_modes(robot, k) for k in (1, 2)}
+    assert all(m["free"] == "free" for m in modes.values())
     assert refined.metadata["to_modes"] == modes
-    # the registered contact modes carry the object's state: not yet built by the planner, so stand-ins
-    assert set(refined.metadata["stand_in_modes"]) == {m for m, t in modes.items() if m != t}
+    # stage 1 is arm-only DDP; stage 2 builds the push mode and optimises held boxes merged into the arm
+    assert modes["stage2"]["push"] == "push" and modes["stage1"]["push"] == "free"
+    assert refined.metadata["stand_in_modes"] == {k: sorted(q for q, t in m.items() if q != t) for k, m in modes.items()}
     hold_pieces = [p for s in refined.segments for p in s.info["pieces"] if p["mode"] == "hold"]
-    assert hold_pieces and all(p["to_mode"] == modes["hold"] for p in hold_pieces)
+    assert hold_pieces and all(p["to_mode"] == modes["stage2"]["hold"] for p in hold_pieces)
     assert [s.held_object for s in refined.segments][2] == "box_1"
     stats = refined.stats
     assert stats["nodes_expanded"] >= len(refined.actions)
@@ -331,6 +348,14 @@ def test_real_conveyor_refined(robot, pin_model, pin_data):
             expected = np.array(boxes[name].position) + velocity * s.t[0]
             assert np.linalg.norm(s.object_poses[name][-1, :2] - expected[:2]) <= 0.01, (s.action, name)
     check_throws_land(scene, result, robot)
+    # the push stroke is refined in the push mode: box_4 ends over bin_0 (where the stroke leaves it; the model
+    # does not drop it in), pushed inside the friction cone
+    (push,) = [s for s in result.segments if s.action.startswith("(push")]
+    (stroke,) = push.info["pieces"]
+    assert stroke["to_mode"] == "push" and stroke["friction_violation"] <= 1e-3
+    bin_0 = next(b for b in scene.bins if b.name == "bin_0")
+    local = np.abs(push.object_poses["box_4"][-1, :2] - np.array(bin_0.centre))
+    assert local[0] < bin_0.size[1] / 2 and local[1] < bin_0.size[0] / 2
 
 
 def check_throws_land(scene, result, robot) -> None:
@@ -439,3 +464,48 @@ def test_blocked_bin_is_reported_with_its_subgoal(robot):
     assert not result.solved and result.segments == []
     report = result.explain()
     assert "(in box_1 bin_1)" in report and "bin_1 has no open area" in report, report
+
+
+def test_refined_pieces_too_close_to_the_scene_are_rejected(scene, robot):
+    """Stage 2 checks a refined piece's knots with the query's clearance check: a move that dips the gripper
+    3 cm into table_2 between two clear ends is named with the obstacle, clearance and time; a descent whose
+    last knot is its lowest (a grasp or placement reaching its contact) is allowed down to that knot."""
+    from sydebo.kinematics import inverse_kinematics
+    from sydebo.planner import SegmentSolution, _Planner, _too_close
+    from sydebo.query import Segment as QuerySegment
+    from sydebo.query.geometry import gripper_rotation
+
+    planner = _Planner(scene, robot, QUICK, seed=0, progress=None)
+    world, _ = planner.query.initial_state()
+    table = next(t for t in scene.tables if t.name == "table_2")
+
+    def ik(z, seed=None):
+        pose = np.eye(4)
+        pose[:3, :3] = gripper_rotation((0.0, 0.0, -1.0), (1.0, 0.0, 0.0))  # pointing down
+        pose[:3, 3] = (0.1, -0.45, z)
+        target = torch.from_numpy(planner.query.base_inverse @ pose)
+        result = inverse_kinematics(robot, target, "wsg_tcp", q_seed=seed, position_tolerance=1e-4, rotation_tolerance=1e-3)
+        assert bool(result.success)
+        return result.q
+
+    high = ik(table.top_z + 0.3)
+    low = ik(table.top_z - 0.03, seed=high)
+
+    def piece(path, checked):
+        q = torch.stack(path)
+        x = torch.cat((q, torch.zeros_like(q)), -1)
+        N = len(path) - 1
+        segment = QuerySegment("(test)", "move", "free", q[0], q[-1], x[0, 7:], x[-1, 7:], N, 0.1, 2.0, None, 0.1, 40.0,
+                               False, None, checked)
+        solution = SegmentSolution(segment, "free", x, torch.zeros(N, 7, dtype=x.dtype), 0.0, "converged", 0.0)
+        return dataclasses.replace(solution, clearance=planner._clearance(solution, world))
+
+    s = torch.linspace(0.0, 1.0, 6, dtype=high.dtype)
+    down = [high + si * (low - high) for si in s]
+    dip = piece(down + down[-2::-1], checked=False)
+    reason = _too_close(dip)
+    assert reason is not None and reason.startswith("the gripper comes within -0.03") and "of table_2 at t = 2.50 s" in reason
+    assert dip.clearance["clearance"] < -0.03 and dip.clearance["allowed"] == pytest.approx(-0.005)
+    assert _too_close(piece(down, checked=False)) is None and _too_close(piece(down, checked=True)) is None
+    clear = piece(down[:3] + down[2::-1], checked=True)  # stays 18 cm above the table
+    assert _too_close(clear) is None and clear.clearance["clearance"] > 0.15

@@ -719,6 +719,7 @@ def test_transfer_moves_clear_tables_belt_bins_and_boxes(run, request, robot):
     for req in requests:
         exclude = {req.action.box}
         for seg in req.segments:
+            assert seg.checked == (seg.name in TRANSFERS), (req.action.name, seg.name)  # what the planner re-checks
             if seg.name in TRANSFERS:
                 lowest = lowest_clearance_along(robot, scene, world, seg, exclude)
                 assert lowest >= margin - 1e-9, (req.action.name, seg.name, lowest)

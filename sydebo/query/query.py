@@ -137,7 +137,9 @@ class Segment:
     hold, push, throw); ``box``: the object the action involves (attached to the arm in hold and throw, in
     contact in push, the one being approached in free motion); ``gripper_width`` /
     ``gripper_force``: the finger command during the segment. ``stationary``: the arm holds still (a
-    gripper action or a wait); ``target``: the waypoint's TCP pose in the world, None when stationary."""
+    gripper action or a wait); ``target``: the waypoint's TCP pose in the world, None when stationary;
+    ``checked``: a motion whose path must keep the clearance margin (transfer moves, transits, the throw's
+    pieces: `ClearanceConfig`), not one that ends at or leaves a contact."""
 
     action: str
     name: str
@@ -154,6 +156,7 @@ class Segment:
     gripper_force: float
     stationary: bool
     target: np.ndarray | None
+    checked: bool = False
 
     @property
     def duration(self) -> float:
@@ -947,29 +950,42 @@ class GeometricQuery:
         if not rows:
             return {}
         tcp = self.tcp_pose(torch.cat(paths)).reshape(len(rows), config.samples, 4, 4)
-        lo, hi = np.asarray(config.gripper_min), np.asarray(config.gripper_max)
-        hull = box_corners(hi - lo) + (hi + lo) / 2  # [8, 3] in the TCP frame
         worst: dict[int, tuple] = {}
         for (i, step, t0, t1), poses in zip(rows, tcp):
             draft = drafts[i]
             held = draft.world.held if step.mode in ("hold", "throw") else None
-            parts = [("the gripper", hull)]
-            if held is not None:
-                parts.append((held.name, box_corners(self.scene.box(held.name).size, held.grasp)))
-            obstacles = self._obstacles(draft, t0, t1, exclude={draft.action.box, held.name if held else None})
-            for part, local in parts:
-                points = (poses[:, None, :3, :3] @ local[None, :, :, None])[..., 0] + poses[:, None, :3, 3]
-                gap, index, obstacle = lowest_clearance(points.reshape(-1, 3), obstacles)
-                if gap < config.margin and (i not in worst or gap < worst[i][1]):
-                    worst[i] = (step, gap, obstacle, points.reshape(-1, 3)[index], part)
+            gap, obstacle, point, part, _ = self.clearance(poses, draft.world, t0, t1, held, exclude={draft.action.box})
+            if gap < config.margin and (i not in worst or gap < worst[i][1]):
+                worst[i] = (step, gap, obstacle, point, part)
         return worst
 
-    def _obstacles(self, draft: _Draft, t0: float, t1: float, exclude) -> list[tuple]:
+    def clearance(self, poses: np.ndarray, world: WorldState, t0: float, t1: float, held: HeldBox | None = None,
+                  exclude=()) -> tuple[float, str | None, np.ndarray | None, str | None, int]:
+        """The least clearance of the gripper's hull (``clearance.gripper_min`` .. ``gripper_max`` in the TCP
+        frame) and of ``held``'s corners at the TCP ``poses`` ``[K, 4, 4]`` (world) over the obstacles of
+        ``world`` during [t0, t1] (`_obstacles`; ``exclude``: boxes left out, besides the held one):
+        (clearance m, obstacle, world point, part: "the gripper" or the held box's name, index into
+        ``poses``); (inf, None, None, None, -1) when no point lies over an obstacle."""
+        config = self.config.clearance
+        lo, hi = np.asarray(config.gripper_min), np.asarray(config.gripper_max)
+        parts = [("the gripper", box_corners(hi - lo) + (hi + lo) / 2)]  # [8, 3] in the TCP frame
+        if held is not None:
+            parts.append((held.name, box_corners(self.scene.box(held.name).size, held.grasp)))
+        obstacles = self._obstacles(world, t0, t1, exclude={*exclude, held.name if held is not None else None})
+        best: tuple = (math.inf, None, None, None, -1)
+        for part, local in parts:
+            points = (poses[:, None, :3, :3] @ local[None, :, :, None])[..., 0] + poses[:, None, :3, 3]
+            gap, index, obstacle = lowest_clearance(points.reshape(-1, 3), obstacles)
+            if gap < best[0]:
+                best = (gap, obstacle, points.reshape(-1, 3)[index], part, index // len(local))
+        return best
+
+    def _obstacles(self, world: WorldState, t0: float, t1: float, exclude) -> list[tuple]:
         """What a transfer move must clear: table tops, the belt, bin rims, and every other box's top where
         it is at the move's start and end (belt boxes move)."""
         obstacles = [(s.name, s.centre, np.array(s.size) / 2, s.yaw, s.top_z) for s in self.scene.surfaces()]
         obstacles += [(b.name, b.centre, np.array(b.size[:2]) / 2, b.yaw, b.rim_z) for b in self.scene.bins]
-        for name, placement in draft.world.boxes.items():
+        for name, placement in world.boxes.items():
             if name in exclude or placement.where == "gripper":
                 continue
             size = self.scene.box(name).size
@@ -1127,7 +1143,7 @@ class GeometricQuery:
             goal_qd = throw.qd if throw is not None and index == draft.throw["swing"] else zero
             segments.append(Segment(draft.action.name, step.name, step.mode, q, goal_q, qd, goal_qd, step.N, step.dt, t,
                                     box, step.gripper_width, self.config.gripper.force,
-                                    step.q is None, step.target))
+                                    step.q is None, step.target, step.checked))
             q, qd, t = goal_q, goal_qd, t + step.duration
         return tuple(segments), throw
 

@@ -539,14 +539,16 @@ class PushModel(ConstrainedArmModel):
     """mode "push": a box sliding on the table, pushed at a sticking point contact by the gripper.
 
     Object state: the box centre (x, y) and its velocity; its yaw stays fixed (the flat gripper face
-    resists turning) and the table carries its weight. Table friction: Coulomb, -mu m g v/|v|,
-    smoothed as v / sqrt(|v|^2 + SLIDING_SPEED^2). The contact holds the gripper point
+    resists turning) and the table carries its weight. Table friction: Coulomb on the velocity
+    relative to the support, w = v - v_support (a conveyor belt moves; a table: 0),
+    -mu m g w/|w|, smoothed as w / sqrt(|w|^2 + SLIDING_SPEED^2). The contact holds the gripper point
     p_tcp + R_tcp d at the box's contact point (p_box + c, z_c); rows in the contact frame
     (n, t, z): n the horizontal push direction, t = z x n. lambda = (f_n, f_t, f_z), the force of the
     gripper on the box: the friction-cone block asks f_n >= 0, |(f_t, f_z)| <= mu f_n.
 
     Parameters: ``mass`` [1], ``table_friction`` [1], ``pusher_offset`` [3] (TCP frame),
-    ``contact_offset`` [2] (world, from the box centre), ``contact_height`` [1], ``push_direction`` [2].
+    ``contact_offset`` [2] (world, from the box centre), ``contact_height`` [1], ``push_direction`` [2],
+    ``support_velocity`` [2] (world; zero for a table).
     """
 
     config_size, velocity_size, constraint_rows = 2, 2, 3
@@ -563,8 +565,9 @@ class PushModel(ConstrainedArmModel):
         point, _, point_jacobian, _, drift_point, _ = gripper_point(self.robot, q, qd, params["pusher_offset"])
         frame = self.contact_frame(params)
         box_point = torch.cat((c + params["contact_offset"], params["contact_height"]), -1)
-        speed = torch.sqrt((nu * nu).sum(-1, keepdim=True) + SLIDING_SPEED ** 2)
-        force = -params["table_friction"] * mass * GRAVITY * nu / speed
+        slip = nu - params["support_velocity"]
+        speed = torch.sqrt((slip * slip).sum(-1, keepdim=True) + SLIDING_SPEED ** 2)
+        force = -params["table_friction"] * mass * GRAVITY * slip / speed
         eye2 = torch.eye(2, dtype=q.dtype, device=q.device)
         inverse = eye2 / mass[:, :, None]
         return ObjectTerms(config_rate=nu, inverse_inertia=inverse, force=force,

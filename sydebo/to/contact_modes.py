@@ -37,7 +37,7 @@ def default_hold_parameters() -> dict[str, torch.Tensor]:
 def default_push_parameters() -> dict[str, torch.Tensor]:
     return {"mass": _rows([LARGE_BOX["mass"]]), "table_friction": _rows([0.3]), "pusher_offset": _rows([0.0, 0.0, 0.0]),
             "contact_offset": _rows([-LARGE_BOX["half_depth"], 0.0]), "contact_height": _rows([0.1]),
-            "push_direction": _rows([1.0, 0.0])}
+            "push_direction": _rows([1.0, 0.0]), "support_velocity": _rows([0.0, 0.0])}
 
 
 def _on(robot, params):

@@ -36,11 +36,14 @@ def _problem(robot, mode, integrator):
     pose = frame_pose(robot, Q_PUSH, "wsg_tcp")
     direction = pose[:2, 0] / pose[:2, 0].norm()
     box = pose[:2, 3] + 0.09 * direction
-    return push_problem(robot, _rest(Q_PUSH).expand(2, 14), box, box + 0.1 * direction, 3, 0.02, config=config)
+    # "push_belt": the box slides on a moving support (a conveyor belt), per problem, across the push
+    support = [[0.0, 0.033], [0.02, -0.05]] if mode == "push_belt" else None
+    return push_problem(robot, _rest(Q_PUSH).expand(2, 14), box, box + 0.1 * direction, 3, 0.02, config=config,
+                        support_velocity=support)
 
 
 @pytest.mark.parametrize("integrator", ["rk4", "euler"])
-@pytest.mark.parametrize("mode", ["hold", "push", "throw"])
+@pytest.mark.parametrize("mode", ["hold", "push", "push_belt", "throw"])
 def test_linearize_matches_autograd(robot, mode, integrator):
     """A, B of a [2 problems, 2 knots] batch at random states off the constraint manifold, moving,
     with random torques, vs torch.autograd.functional.jacobian (reverse mode) of `step`."""
@@ -92,3 +95,23 @@ def test_gripper_drift_matches_autodiff_of_the_kinematics(robot):
     ours = gripper_point(robot, q, qd, offset)
     for value, expected in zip(ours, (point, rotation, point_jac, angular_jac, drift_point, drift_angular)):
         torch.testing.assert_close(value, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_belt_friction_acts_on_the_slip_relative_to_the_support(robot):
+    """A box at rest on a belt moving at v is dragged along it with the full Coulomb force μ m g (smoothed);
+    one moving with the belt feels none; a static support (the default) gives the old friction −μ m g ν/|ν|."""
+    belt = torch.tensor([0.0, 0.033], dtype=DT)
+    problem = push_problem(robot, _rest(Q_PUSH).expand(3, 14), torch.zeros(2), torch.tensor([0.1, 0.0]), 3, 0.02,
+                           support_velocity=torch.stack((belt, belt, torch.zeros(2, dtype=DT))), direction=[1.0, 0.0])
+    model = problem.model
+    nu = torch.stack((torch.zeros(2, dtype=DT), belt, torch.tensor([0.3, 0.0], dtype=DT)))
+    q = Q_PUSH.expand(3, 7)
+    terms = model.object_terms(q, torch.zeros(3, 7, dtype=DT), torch.zeros(3, 2, dtype=DT), nu, model.params)
+    weight = LARGE_BOX.mass * 9.81 * ContactConfig().table_friction
+    smoothing = 0.033 / (0.033**2 + 1e-6) ** 0.5  # the SLIDING_SPEED smoothing at 33 mm/s slip
+    torch.testing.assert_close(terms.force[0], torch.tensor([0.0, weight * smoothing], dtype=DT), rtol=1e-12, atol=1e-12)
+    assert terms.force[1].abs().max() == 0.0
+    torch.testing.assert_close(terms.force[2], torch.tensor([-weight * 0.3 / (0.09 + 1e-6) ** 0.5, 0.0], dtype=DT),
+                               rtol=1e-12, atol=1e-12)
+    default = push_problem(robot, _rest(Q_PUSH), torch.zeros(2), torch.tensor([0.1, 0.0]), 3, 0.02).model
+    assert default.params["support_velocity"].abs().max() == 0.0
