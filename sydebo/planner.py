@@ -42,13 +42,13 @@ from sydebo.records import load_rundata, write_run
 from sydebo.contact import box_model, push_problem, solve_contact
 from sydebo.dynamics import forward_dynamics, rnea
 from sydebo.kinematics import frame_jacobian, frame_pose, inverse_kinematics
-from sydebo.robot import RobotModel, load_robot, with_payload
+from sydebo.robot import PlanningLimits, RobotModel, load_robot, with_payload
 from sydebo.scenes import Scene, scene_to_dict
 from sydebo.search import EdgeCost, RefineResult, Root, SearchConfig, SearchResult, Solution, search_chain, search_subtask
 from sydebo.symbolic import problem_from_scene
 from sydebo.symbolic.errors import SymbolicError
 from sydebo.to import MODES as TO_MODES
-from sydebo.to.contact_blocks import FrictionConeBlock
+from sydebo.to.contact_blocks import FrictionConeBlock, contact_blocks
 from sydebo.to.contact_models import TCP_FRAME, gripper_point, matrix_to_quaternion
 from sydebo.to.problem import PAPER_Q, PAPER_QF
 from sydebo.to import ADMMOptions, DDPOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm, solve_ddp
@@ -343,6 +343,11 @@ class _Planner:
         self.query = GeometricQuery(scene, robot, query_config)
         self.modes, self.refine_modes = resolve_to_modes(robot, 1), resolve_to_modes(robot, 2)
         self.blocks = default_blocks(robot)
+        # Pieces in contact (carrying, with the box merged into the arm; the push stroke): the contact
+        # modes' blocks, within both the planning limits and the contact limits (notes §9: tighter
+        # torques; the contact q box is the URDF's, wider than the planning one).
+        self.contact_limits = _intersection(robot.planning_limits, robot.contact_limits or robot.planning_limits)
+        self.carrying_blocks = contact_blocks(dataclasses.replace(robot, contact_limits=self.contact_limits), "hold")
         self.events: list[dict[str, Any]] = []
         self.counts = {"stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
                        "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0,
@@ -460,26 +465,29 @@ class _Planner:
         """DDP-ADMM of one segment from x0, warm-started from its stage-1 solution (the paper's choice) and,
         if that does not converge, once more from the cubic joint-space interpolation inside the boxes
         (`sydebo.to.cubic_warm_start`): a stage-1 solution far outside the velocity box can make ADMM diverge.
-        ``payload``: the arm with the held box merged into its last link (`_carrying`), for carrying pieces."""
+        ``payload``: the arm with the held box merged into its last link (`_carrying`), for carrying pieces,
+        which are solved within the contact limits (``carrying_blocks``)."""
         segment = piece.segment
         robot = payload.model if payload is not None else self.robot
+        blocks, limits = (self.carrying_blocks, self.contact_limits) if payload is not None else (self.blocks, None)
         problem = OCProblem(robot, x0, segment.x_goal, segment.N, segment.dt, mode=piece.to_mode)
         x_init = piece.x.clone()
         x_init[0] = x0  # the stage-1 solution started at the query's nominal state
-        result = self._admm(problem, x_init, piece.u)
+        result = self._admm(problem, x_init, piece.u, blocks)
         warm_start = "stage1"
         if result.status[0] != "converged" and set(problem.state_layout) == {"q", "qd"}:
             self.counts["stage2_cubic_restarts"] += 1
             x_cubic, u_cubic = cubic_warm_start(problem)
-            result, warm_start = self._admm(problem, x_cubic[0], u_cubic[0]), "cubic"
+            result, warm_start = self._admm(problem, x_cubic[0], u_cubic[0], blocks), "cubic"
         residuals = {name: history[:, 0].detach().cpu().numpy() for name, history in result.residuals.items()}
         return SegmentSolution(segment, piece.to_mode, result.x[0], result.u[0], float(result.cost[0]), result.status[0],
                                float(result.defect[0]), int(result.admm_iterations[0]), residuals,
-                               self._limit_excess(result.x[0], result.u[0]), warm_start, payload)
+                               self._limit_excess(result.x[0], result.u[0], limits), warm_start, payload)
 
     def _refine_push(self, piece: SegmentSolution, x0: torch.Tensor, world, request: MotionRequest) -> SegmentSolution:
         """DDP-ADMM of a push stroke in the "push" contact mode (`sydebo.contact.push_problem`, solved by
-        `solve_contact` with its blocks: contact limits and the friction cone), from the refined arm state
+        `solve_contact` with the contact mode's blocks, within the planning and contact limits, and the friction
+        cone), from the refined arm state
         ``x0``; ``world``: the world before the action, ``request``: the push's query answer.
 
         Robot base frame throughout (the model's kinematics are the base's): the box centre where it is
@@ -544,7 +552,7 @@ class _Planner:
         arm_x = x[:, :2 * nq]
         return SegmentSolution(segment, "push", arm_x, result.u[0], float(result.cost[0]), result.status[0],
                                float(result.defect[0]), int(result.admm_iterations[0]), residuals,
-                               self._limit_excess(arm_x, result.u[0], robot.contact_limits or robot.planning_limits),
+                               self._limit_excess(arm_x, result.u[0], self.contact_limits),
                                warm_start, None, contact)
 
     def _clearance(self, refined: SegmentSolution, world) -> dict[str, Any] | None:
@@ -596,7 +604,9 @@ class _Planner:
 
     def _admm_push(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
         options = dataclasses.replace(self.config.admm, max_iterations=self.config.push_admm_iterations)
-        result = solve_contact(problem, options=options, x_init=x_init[None], u_init=u_init[None])
+        blocks = contact_blocks(dataclasses.replace(self.robot, contact_limits=self.contact_limits), "push",
+                                mu=problem.model.config.gripper_friction)
+        result = solve_contact(problem, blocks, options=options, x_init=x_init[None], u_init=u_init[None])
         self.counts["stage2_admm_calls"] += 1
         self.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
         return result
@@ -615,8 +625,8 @@ class _Planner:
             self._payloads[key] = Payload(model, spec)
         return self._payloads[key]
 
-    def _admm(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
-        result = solve_admm(problem, self.blocks, self.config.admm, x_init=x_init[None], u_init=u_init[None])
+    def _admm(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor, blocks):
+        result = solve_admm(problem, blocks, self.config.admm, x_init=x_init[None], u_init=u_init[None])
         self.counts["stage2_admm_calls"] += 1
         self.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
         return result
@@ -643,6 +653,10 @@ def _too_close(piece: SegmentSolution) -> str | None:
     where = ", ".join(f"{v:.3f}" for v in c["point"])
     return (f"{c['part']} comes within {c['clearance']:.3f} m of {c['obstacle']} at t = {c['t']:.2f} s (world {where}; "
             f"allowed {c['allowed']:.3f} m, refined trajectory)")
+
+
+def _intersection(a: PlanningLimits, b: PlanningLimits) -> PlanningLimits:
+    return PlanningLimits(*(torch.minimum(x, y) for x, y in zip(dataclasses.astuple(a), dataclasses.astuple(b))))
 
 
 def push_stroke_weights(robot: RobotModel) -> tuple[torch.Tensor, torch.Tensor]:
