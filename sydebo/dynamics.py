@@ -10,8 +10,7 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 * ``rnea`` -- recursive Newton-Euler inverse dynamics;
 * ``mass_matrix`` -- composite rigid-body algorithm;
 * ``forward_dynamics`` -- the articulated-body algorithm, in place on reused buffers, when no
-  autograd graph is recorded; otherwise (and inside the derivatives, which need the factor)
-  ``qdd = M^-1 (tau - b)`` by CRBA and a Cholesky factorisation: LAPACK's for small batches,
+  autograd graph is recorded; otherwise ``qdd = M^-1 (tau - b)`` by CRBA and a Cholesky factorisation: LAPACK's for small batches,
   written as vector operations over the batch for large ones (where LAPACK's per-matrix calls
   cost more than the whole vectorised solve at n = 7);
 * ``forward_dynamics_derivatives`` / ``rnea_derivatives`` -- analytic partial derivatives in world
@@ -323,12 +322,11 @@ class _SPDFactor:
 
 
 def _forward_dynamics(k, q, qd, tau):
-    """qdd [n, M] and the Cholesky factor of M(q)."""
+    """qdd [n, M] by RNEA's bias forces, the CRBA and a Cholesky solve (the recorded path)."""
     cos, sin = torch.cos(q), torch.sin(q)
     _, forces, _ = _forward_pass(k, cos, sin, qd, None)
     bias = _backward_pass(k, cos, sin, forces)[0]
-    factor = _SPDFactor(_mass_matrix(k, cos, sin))
-    return factor.solve(tau - bias), factor
+    return _SPDFactor(_mass_matrix(k, cos, sin)).solve(tau - bias)
 
 
 def forward_dynamics(robot: RobotModel, q, qd, tau) -> torch.Tensor:
@@ -341,7 +339,7 @@ def forward_dynamics(robot: RobotModel, q, qd, tau) -> torch.Tensor:
     if _records_graph(*checked):
         batch, (q, qd, tau) = _columns(robot, q=q, qd=qd, tau=tau)
         k = constants(robot)
-        qdd = _in_chunks(lambda *c: _forward_dynamics(k, *c)[0], FORWARD_CHUNK, q, qd, tau)
+        qdd = _in_chunks(lambda *c: _forward_dynamics(k, *c), FORWARD_CHUNK, q, qd, tau)
         return _rows(qdd, batch, robot.nq)
     n = robot.nq
     batch = torch.broadcast_shapes(*(v.shape[:-1] for v in checked))
@@ -654,12 +652,6 @@ def _apply_inertia(rotational: torch.Tensor, moment: torch.Tensor, mass: torch.T
     return out
 
 
-def _batch_first(x: torch.Tensor, *order: int) -> torch.Tensor:
-    """[a, b, M] -> contiguous [M, ...] with the two leading dimensions in ``order`` (bmm on
-    permuted views takes a per-matrix copying path on the CPU)."""
-    return x.permute(2, *order).contiguous()
-
-
 def _world_poses(k, w: _WorldConstants, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Base-frame rotations of the aligned body frames, [3, 3, n, M] and body-first [n, 3, 3, M],
     and their origins [3, n, M]."""
@@ -847,7 +839,7 @@ def _state_derivative(robot: RobotModel, x: torch.Tensor, u: torch.Tensor) -> to
     n = u.shape[0]
     if _records_graph(x, u):
         k = constants(robot)
-        qdd = _in_chunks(lambda q, qd, tau: _forward_dynamics(k, q, qd, tau)[0], FORWARD_CHUNK, x[:n], x[n:], u)
+        qdd = _in_chunks(lambda q, qd, tau: _forward_dynamics(k, q, qd, tau), FORWARD_CHUNK, x[:n], x[n:], u)
         return torch.cat((x[n:], qdd))
     xdot = torch.empty_like(x)
     xdot[:n] = x[n:]
