@@ -11,8 +11,8 @@ Algorithms (Featherstone, *Rigid Body Dynamics Algorithms*, 2008):
 * ``mass_matrix`` -- composite rigid-body algorithm;
 * ``forward_dynamics`` -- the articulated-body algorithm, in place on reused buffers, when no
   autograd graph is recorded; otherwise ``qdd = M^-1 (tau - b)`` by CRBA and a Cholesky
-  factorisation: LAPACK's for small batches, written as vector operations over the batch for large ones (where LAPACK's per-matrix calls
-  cost more than the whole vectorised solve at n = 7);
+  factorisation: LAPACK's for small batches, written as vector operations over the batch for large
+  ones (where LAPACK's per-matrix calls cost more than the whole vectorised solve at n = 7);
 * ``forward_dynamics_derivatives`` / ``rnea_derivatives`` -- analytic partial derivatives in world
   coordinates (the subtree-sum form of Carpentier & Mansard, "Analytical derivatives of rigid body
   dynamics algorithms", RSS 2018, derived for this layout in "Derivatives in world coordinates"
