@@ -718,8 +718,8 @@ def _world_derivatives(k, q, qd, qdd=None, tau=None):
     rotational -= p[:, None] * half[None]
     rotational -= half[:, None] * p[None]
     diagonal = 2 * (turned_moment * p).sum(0) + (p * p).sum(0) * m
-    _cross(v[:3, None], rotational, out=rate)
-    rate += rate.transpose(0, 1).clone()
+    w_cross = _cross(v[:3, None], rotational)
+    torch.add(w_cross, w_cross.transpose(0, 1), out=rate)
     rate -= v[3:, None] * moment[None]
     rate -= moment[:, None] * v[3:][None]
     rate_diagonal = 2 * (moment * v[3:]).sum(0)

@@ -49,7 +49,7 @@ from sydebo.symbolic import problem_from_scene
 from sydebo.symbolic.errors import SymbolicError
 from sydebo.to import MODES as TO_MODES
 from sydebo.to.contact_blocks import FrictionConeBlock, contact_blocks
-from sydebo.to.contact_models import TCP_FRAME, gripper_point, matrix_to_quaternion
+from sydebo.to.contact_models import TCP_FRAME, ContactConfig, gripper_point, matrix_to_quaternion
 from sydebo.to.problem import PAPER_Q, PAPER_QF
 from sydebo.to import ADMMOptions, DDPOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm, solve_ddp
 from sydebo.trajectory import RunData, Segment
@@ -347,7 +347,9 @@ class _Planner:
         # modes' blocks, within both the planning limits and the contact limits (notes §9: tighter
         # torques; the contact q box is the URDF's, wider than the planning one).
         self.contact_limits = _intersection(robot.planning_limits, robot.contact_limits or robot.planning_limits)
-        self.carrying_blocks = contact_blocks(dataclasses.replace(robot, contact_limits=self.contact_limits), "hold")
+        in_contact = dataclasses.replace(robot, contact_limits=self.contact_limits)
+        self.carrying_blocks = contact_blocks(in_contact, "hold")
+        self.push_blocks = contact_blocks(in_contact, "push", mu=ContactConfig().gripper_friction)  # push_problem's config
         self.events: list[dict[str, Any]] = []
         self.counts = {"stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
                        "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0,
@@ -604,9 +606,7 @@ class _Planner:
 
     def _admm_push(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
         options = dataclasses.replace(self.config.admm, max_iterations=self.config.push_admm_iterations)
-        blocks = contact_blocks(dataclasses.replace(self.robot, contact_limits=self.contact_limits), "push",
-                                mu=problem.model.config.gripper_friction)
-        result = solve_contact(problem, blocks, options=options, x_init=x_init[None], u_init=u_init[None])
+        result = solve_contact(problem, self.push_blocks, options=options, x_init=x_init[None], u_init=u_init[None])
         self.counts["stage2_admm_calls"] += 1
         self.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
         return result
