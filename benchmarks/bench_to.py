@@ -136,7 +136,7 @@ def main():
 
 def contact_segments(robot, mode: str, B: int):
     """A batch of B contact segments (N = 50, dt = 0.02) from start poses perturbed by a seeded generator."""
-    from sydebo.contact import push_problem, throw_problem, hold_problem
+    from sydebo.to.contact import push_problem, throw_problem, hold_problem
     from sydebo.kinematics import frame_pose
 
     generator = torch.Generator().manual_seed(B)

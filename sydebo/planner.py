@@ -39,17 +39,17 @@ from sydebo.query import GeometricQuery, MotionRequest, batch_segments, load_que
 from sydebo.query import Segment as QuerySegment
 from sydebo.query import MODES as QUERY_MODES
 from sydebo.records import load_rundata, write_run
-from sydebo.contact import box_model, push_problem, solve_contact
 from sydebo.dynamics import forward_dynamics, rnea
 from sydebo.kinematics import frame_jacobian, frame_pose, inverse_kinematics
-from sydebo.robot import PlanningLimits, RobotModel, load_robot, with_payload
-from sydebo.scenes import Scene, scene_to_dict
+from sydebo.ballistics import flight_position
+from sydebo.robot import STANDARD_GRAVITY, PlanningLimits, RobotModel, load_robot, with_payload
+from sydebo.scenes import Scene, box_body, scene_to_dict
 from sydebo.search import EdgeCost, RefineResult, Root, SearchConfig, SearchResult, Solution, search_chain, search_subtask
 from sydebo.symbolic import problem_from_scene
 from sydebo.symbolic.errors import SymbolicError
 from sydebo.to import MODES as TO_MODES
-from sydebo.to.contact_blocks import FrictionConeBlock, contact_blocks
-from sydebo.to.contact_models import TCP_FRAME, ContactConfig, gripper_point, matrix_to_quaternion
+from sydebo.spatial import matrix_to_quaternion
+from sydebo.to.contact import ContactConfig, FrictionConeBlock, contact_blocks, gripper_point, push_problem, solve_contact
 from sydebo.to.problem import PAPER_Q, PAPER_QF
 from sydebo.to import ADMMOptions, DDPOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm, solve_ddp
 from sydebo.trajectory import RunData, Segment
@@ -57,7 +57,7 @@ from sydebo.trajectory import RunData, Segment
 # The TO mode each query mode is optimised as where its own mode is not built: stage 1 batches arm-only
 # DDP (the paper's plain DDP edge costs), so there every query mode is free arm motion.
 STAND_IN_MODES = {"free": "free", "hold": "free", "push": "free", "throw": "free"}
-# Query modes that stage 2 optimises in their own contact mode of `sydebo.to` (built by `sydebo.contact`).
+# Query modes that stage 2 optimises in their own contact mode of `sydebo.to` (built by `sydebo.to.contact`).
 # Hold and throw stay arm-only there, with the held box merged into the arm (`_Planner._carrying`).
 STAGE2_CONTACT_MODES = ("push",)
 # Query modes in which the action's box moves with the gripper.
@@ -487,7 +487,7 @@ class _Planner:
                                self._limit_excess(result.x[0], result.u[0], limits), warm_start, payload)
 
     def _refine_push(self, piece: SegmentSolution, x0: torch.Tensor, world, request: MotionRequest) -> SegmentSolution:
-        """DDP-ADMM of a push stroke in the "push" contact mode (`sydebo.contact.push_problem`, solved by
+        """DDP-ADMM of a push stroke in the "push" contact mode (`sydebo.to.contact.push_problem`, solved by
         `solve_contact` with the contact mode's blocks, within the planning and contact limits, and the friction
         cone), from the refined arm state
         ``x0``; ``world``: the world before the action, ``request``: the push's query answer.
@@ -524,7 +524,7 @@ class _Planner:
         target = base_inverse @ request.world.boxes[segment.box].pose
         direction = rotation @ segment.target[:3, 0]
         support = rotation @ np.asarray(world.boxes[segment.box].velocity, dtype=float)
-        box = box_model(self.query.scene.box(segment.box).size)
+        box = box_body(self.query.scene.box(segment.box).size)
         Q, Qf = push_stroke_weights(robot)
         args = (robot, x0, start[:2, 3], target[:2, 3], segment.N, segment.dt)
         options = dict(box=box, direction=direction[:2], support_velocity=support[:2], start_force=np.zeros(3))
@@ -596,12 +596,12 @@ class _Planner:
         the segment's IK goal ``goal_q``; IK seeded there (a 6 cm move back on the conveyor stroke). IK's
         best q is used even if it misses the tight tolerance: it is a cost reference, not a constraint."""
         params = problem.model.params
-        pose = frame_pose(self.robot, goal_q, TCP_FRAME)
+        pose = frame_pose(self.robot, goal_q, self.robot.tcp_frame)
         desired = pose.clone()
         box_target = problem.x_goal[0, problem.layout_slice("x", "box_position")]
         desired[:2, 3] = box_target + params["contact_offset"][0]
         desired[2, 3] = params["contact_height"][0, 0]
-        return inverse_kinematics(self.robot, desired, TCP_FRAME, q_seed=goal_q, n_seeds=1, position_tolerance=1e-6,
+        return inverse_kinematics(self.robot, desired, self.robot.tcp_frame, q_seed=goal_q, n_seeds=1, position_tolerance=1e-6,
                                   rotation_tolerance=1e-6).q
 
     def _admm_push(self, problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor):
@@ -614,10 +614,10 @@ class _Planner:
     def _carrying(self, held) -> "Payload":
         """The arm with ``held`` (a `HeldBox`) merged into the link carrying the TCP (`with_payload`): the
         rigid grasp as a composite body. Box mass and inertia: the notes' box models, matched by size
-        (`sydebo.contact.box_model`; other sizes: a uniform box)."""
+        (`sydebo.scenes.box_body`; other sizes: a uniform box)."""
         key = (held.name, held.grasp.tobytes())
         if key not in self._payloads:
-            box = box_model(self.query.scene.box(held.name).size)
+            box = box_body(self.query.scene.box(held.name).size)
             frame = self.query.config.ik.frame
             model = with_payload(self.robot, frame, np.array(held.grasp), box.mass, box.inertia)
             spec = {"box": held.name, "frame": frame, "mass": box.mass, "inertia": list(box.inertia),
@@ -661,7 +661,7 @@ def _intersection(a: PlanningLimits, b: PlanningLimits) -> PlanningLimits:
 
 def push_stroke_weights(robot: RobotModel) -> tuple[torch.Tensor, torch.Tensor]:
     """(Q, Qf) diagonals of a stage-2 push stroke (`_Planner._refine_push`): the push mode's
-    (`sydebo.to.contact_modes.push_weights`: terminal box position 1e6, box velocity 1e3) with the free
+    (`sydebo.to.contact.modes.push_weights`: terminal box position 1e6, box velocity 1e3) with the free
     mode's paper weights on q̇ (running and terminal) and on the terminal q, and ``PUSH_FORCE_WEIGHT`` on
     λ (running)."""
     spec = TO_MODES["push"]
@@ -813,7 +813,7 @@ def _wrenches(piece: SegmentSolution, planner: "_Planner") -> np.ndarray:
 
 
 def _thrown(box: np.ndarray, x: np.ndarray, t: list, edge: EdgeSolution, held, rest_z: float,
-            tcp_pose: Callable[[torch.Tensor], np.ndarray], gravity: float = 9.81) -> np.ndarray:
+            tcp_pose: Callable[[torch.Tensor], np.ndarray]) -> np.ndarray:
     """Box poses [K, 4, 4] over a throw: carried (``box``) up to the swing's last knot, then a ballistic
     flight from the refined release state (velocity from TCP(q ± ε q̇) ∘ grasp) until it comes down to
     ``rest_z`` (its centre height in the bin), where it stays."""
@@ -825,9 +825,8 @@ def _thrown(box: np.ndarray, x: np.ndarray, t: list, edge: EdgeSolution, held, r
     velocity = (ahead[:3, 3] - behind[:3, 3]) / (2 * eps)
     times = np.concatenate(t)
     flight = times[release:] - times[release]
-    position = box[release, :3, 3] + velocity * flight[:, None]
-    position[:, 2] -= 0.5 * gravity * flight**2
-    falling = (velocity[2] - gravity * flight) < 0
+    position = flight_position(box[release, :3, 3], velocity, flight, STANDARD_GRAVITY)
+    falling = (velocity[2] - STANDARD_GRAVITY * flight) < 0
     landed = np.flatnonzero(falling & (position[:, 2] <= rest_z))
     if landed.size:  # stays where it came down
         position[landed[0]:] = position[landed[0]]

@@ -17,7 +17,7 @@ A run folder holds
   (``python -m sydebo track``).
 
 The ``/tf`` channel is Foxglove's own ``foxglove.FrameTransforms`` (JSON schema with its fields): the
-world pose of every robot link and box at the replay's frame rate, the frames `sydebo.viz` animates
+world pose of every robot link and box at the replay's frame rate, the frames `sydebo.playback` gives
 (boxes carried, thrown, on the belt), written when the run completes and its scene is known.
 
 Message times: trajectory channels (``/plan/...``, ``/tf``) use the plan time as log time; solver
@@ -50,7 +50,10 @@ from typing import Any, Iterable
 
 import numpy as np
 import pandas as pd
+import torch
 
+from . import playback
+from .spatial import matrix_to_quaternion
 from .trajectory import N_JOINTS, RunData, Segment, as_rundata
 
 SCHEMA_VERSION = 1
@@ -364,13 +367,12 @@ class RunWriter:
     def add_frame_transforms(self, t: float, poses: dict[str, np.ndarray]) -> None:
         """One ``/tf`` message (`foxglove.FrameTransforms`) at plan time ``t``: every frame's world pose
         (4x4) as a child of ``world``."""
-        from scipy.spatial.transform import Rotation
-
         ns = _ns(t)
         stamp = {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
         transforms = []
-        for name, pose in poses.items():
-            x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat().tolist()
+        rotations = np.stack([pose[:3, :3] for pose in poses.values()]) if poses else np.zeros((0, 3, 3))
+        quaternions = matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(rotations))).tolist()
+        for (name, pose), (w, x, y, z) in zip(poses.items(), quaternions):
             p = pose[:3, 3].tolist()
             transforms.append({"timestamp": stamp, "parent_frame_id": WORLD_FRAME, "child_frame_id": name,
                                "translation": {"x": p[0], "y": p[1], "z": p[2]},
@@ -392,19 +394,18 @@ class RunWriter:
         scene = self._scene_object()
         run = RunData(segments=self.segments, scene=self.scene, config=self.config, metadata=self.metadata,
                       scene_data=self.scene_data, seed=self.seed)
-        if scene is not None:
-            from . import viz  # local import: the viewer is optional for writing MCAP alone
-
-            if self.segments:
-                times, links, boxes = viz.replay_frames(run, scene)
-                for f, t in enumerate(times.tolist()):
-                    self.add_frame_transforms(t, {name: poses[f] for name, poses in (*links.items(), *boxes.items())})
+        if scene is not None and self.segments:
+            times, links, boxes = playback.frames(run, scene)
+            for f, t in enumerate(times.tolist()):
+                self.add_frame_transforms(t, {name: poses[f] for name, poses in (*links.items(), *boxes.items())})
         self._close(complete=True)
         summary = summary_table(self.segments)
         _write_table(summary, self.directory / SUMMARY_FILE, self.directory / SUMMARY_CSV)
         if replay_html if replay_html is not None else self.record_config.replay_html:
             if scene is None:
                 raise RunRecordError("cannot write replay.html: the run names no scene (pass scene= or scene_data=)")
+            from . import viz  # the replay page is optional: writing the record alone needs no viewer
+
             viz.write_replay_html(run, scene, self.directory / REPLAY_FILE)
         return self.directory
 

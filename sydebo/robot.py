@@ -22,44 +22,20 @@ import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import torch
 import yaml
 
 from .datafiles import DATA_DIR, resolve
+from .spatial import rpy_to_matrix, skew
 
 ROBOTS_DIR = DATA_DIR / "robots"
-GRAVITY = (0.0, 0.0, -9.81)
+STANDARD_GRAVITY = 9.81  # m/s^2, the magnitude every model of this package uses
+GRAVITY = (0.0, 0.0, -STANDARD_GRAVITY)
 
 
 class RobotModelError(ValueError):
     """A robot description (URDF or limits YAML) is missing, malformed or unsupported."""
-
-
-def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> torch.Tensor:
-    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll), float64."""
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
-    return torch.tensor(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ],
-        dtype=torch.float64,
-    )
-
-
-def skew(v: torch.Tensor) -> torch.Tensor:
-    """[..., 3] -> [..., 3, 3] cross-product matrix, skew(a) @ b = a x b."""
-    zero = torch.zeros_like(v[..., 0])
-    return torch.stack(
-        [
-            torch.stack([zero, -v[..., 2], v[..., 1]], -1),
-            torch.stack([v[..., 2], zero, -v[..., 0]], -1),
-            torch.stack([-v[..., 1], v[..., 0], zero], -1),
-        ],
-        -2,
-    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +87,7 @@ class RobotModel:
     frames: dict[str, Frame]
     planning_limits: PlanningLimits
     contact_limits: PlanningLimits | None = None  # tighter torque box used with a held object
+    tcp_frame: str | None = None  # the tool centre point: the frame that grasps, places and pushes
 
     @property
     def nq(self) -> int:
@@ -166,6 +143,57 @@ class RobotModel:
 
 # --------------------------------------------------------------------------------------------------
 # URDF parsing
+
+
+@dataclasses.dataclass(frozen=True)
+class Shape:
+    """A primitive geometry of a URDF link's ``<visual>`` or ``<collision>`` element."""
+
+    link: str
+    kind: str  # "box", "cylinder", "sphere"
+    size: tuple[float, ...]  # box: (x, y, z); cylinder: (radius, length); sphere: (radius,)
+    origin: np.ndarray  # 4x4 pose in the link frame
+    colour: int | None  # 0xRRGGBB of a visual's material (None: none given, or a collision shape)
+
+
+def _rgb(rgba: str) -> int:
+    r, g, b = (min(255, max(0, int(round(float(v) * 255)))) for v in rgba.split()[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def urdf_shapes(urdf_path: str | Path, element: str = "visual") -> list[Shape]:
+    """The primitive geometries of a URDF's ``element`` ("visual" or "collision") entries, link by link;
+    a mesh or another non-primitive geometry raises `RobotModelError`."""
+    if element not in ("visual", "collision"):
+        raise ValueError(f"element must be 'visual' or 'collision', got {element!r}")
+    path = Path(urdf_path)
+    root = ET.parse(path).getroot()
+    materials = {m.get("name"): _rgb(m.find("color").get("rgba")) for m in root.findall("material")
+                 if m.find("color") is not None}
+    shapes = []
+    for link in root.findall("link"):
+        for entry in link.findall(element):
+            rotation, translation = _origin(entry.find("origin"), f"link {link.get('name')!r} {element}", path)
+            origin = np.eye(4)
+            origin[:3, :3], origin[:3, 3] = rotation.numpy(), translation.numpy()
+            colour = None
+            material = entry.find("material")
+            if material is not None:
+                colour = materials.get(material.get("name"))
+                if material.find("color") is not None:
+                    colour = _rgb(material.find("color").get("rgba"))
+            geometry = entry.find("geometry")[0]
+            if geometry.tag == "box":
+                size = tuple(float(v) for v in geometry.get("size").split())
+            elif geometry.tag == "cylinder":
+                size = (float(geometry.get("radius")), float(geometry.get("length")))
+            elif geometry.tag == "sphere":
+                size = (float(geometry.get("radius")),)
+            else:
+                raise RobotModelError(f"{path}: link {link.get('name')} has a {geometry.tag} {element}; "
+                                      f"only primitives (box, cylinder, sphere) are supported")
+            shapes.append(Shape(link.get("name"), geometry.tag, size, origin, colour))
+    return shapes
 
 
 def _floats(text: str | None, count: int, what: str, path: Path) -> list[float]:
@@ -252,7 +280,7 @@ def _spatial_inertia(mass: torch.Tensor, h: torch.Tensor, inertia_origin: torch.
     return torch.cat([top, bottom], -2)
 
 
-def _load_limits(path: Path, q_limit: torch.Tensor) -> tuple[PlanningLimits, PlanningLimits | None]:
+def _load_limits(path: Path, q_limit: torch.Tensor) -> tuple[PlanningLimits, PlanningLimits | None, str | None]:
     try:
         spec = yaml.safe_load(path.read_text())
     except FileNotFoundError:
@@ -279,14 +307,18 @@ def _load_limits(path: Path, q_limit: torch.Tensor) -> tuple[PlanningLimits, Pla
 
     if not isinstance(spec, dict):
         raise RobotModelError(f"{path}: expected a mapping with 'free_motion' (and optional 'contact') limits")
-    return section("free_motion"), (section("contact") if "contact" in spec else None)
+    tcp = spec.get("tcp_frame")
+    if tcp is not None and not isinstance(tcp, str):
+        raise RobotModelError(f"{path}: tcp_frame must be a frame name, got {tcp!r}")
+    return section("free_motion"), (section("contact") if "contact" in spec else None), tcp
 
 
 def load_robot(name: str = "iiwa7", dtype: torch.dtype = torch.float64, device="cpu",
                limits: str | Path | None = None) -> RobotModel:
     """Load a robot by name (``data/robots/NAME.urdf``) or URDF path.
 
-    Planning limits come from ``NAME_limits.yaml`` next to the URDF unless ``limits`` gives a path.
+    Planning limits (and the tool centre point's frame, ``tcp_frame``) come from ``NAME_limits.yaml``
+    next to the URDF unless ``limits`` gives a path.
     """
     path = resolve(name, ROBOTS_DIR, "robot", RobotModelError, suffix=".urdf")
     robot_name, links, children, root = _parse_urdf(path)
@@ -362,7 +394,9 @@ def load_robot(name: str = "iiwa7", dtype: torch.dtype = torch.float64, device="
     inertia_origin = torch.stack(inertias)
     q_lower, q_upper = torch.tensor(q_lo, dtype=torch.float64), torch.tensor(q_hi, dtype=torch.float64)
     limits_path = Path(limits) if limits is not None else path.with_name(f"{path.stem}_limits.yaml")
-    planning, contact = _load_limits(limits_path, torch.minimum(-q_lower, q_upper))
+    planning, contact, tcp_frame = _load_limits(limits_path, torch.minimum(-q_lower, q_upper))
+    if tcp_frame is not None and tcp_frame not in frames:
+        raise RobotModelError(f"{limits_path}: tcp_frame {tcp_frame!r} is not a link of {path.name}")
     model = RobotModel(
         name=robot_name,
         urdf_path=str(path),
@@ -384,6 +418,7 @@ def load_robot(name: str = "iiwa7", dtype: torch.dtype = torch.float64, device="
         frames=frames,
         planning_limits=planning,
         contact_limits=contact,
+        tcp_frame=tcp_frame,
     )
     return model.to(device=device, dtype=dtype)
 

@@ -183,6 +183,44 @@ class Box:
         return OrientedBox(self.position, self.size, self.yaw)
 
 
+# --------------------------------------------------------------------------------------------
+# Box catalogue: the authors' box models (notes §6.3), matched by size
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BoxBody:
+    """A box's rigid-body parameters: ``mass`` (kg), principal ``inertia`` about its centre (kg m²,
+    box axes) and ``size`` (m, full extents along its own x, y, z)."""
+
+    mass: float
+    inertia: Vec3
+    size: Vec3
+
+    @classmethod
+    def uniform(cls, mass: float, size: Sequence[float]) -> "BoxBody":
+        """A solid cuboid of uniform density."""
+        a, b, c = size
+        return cls(mass, (mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12),
+                   tuple(size))
+
+
+RED_BLOCK_SIZE: Vec3 = (0.06, 0.06, 0.17)
+BLACK_BOX_SIZE: Vec3 = (0.065, 0.055, 0.17)
+LARGE_BOX_SIZE: Vec3 = (0.18, 0.18, 0.2)
+RED_BLOCK = BoxBody(0.1, (3.6e-4, 6.15e-5, 3.6e-4), RED_BLOCK_SIZE)
+BLACK_BOX = BoxBody.uniform(0.122, BLACK_BOX_SIZE)  # the authors give its mass only
+LARGE_BOX = BoxBody(1.0, (3.63e-4, 3.63e-4, 6e-5), LARGE_BOX_SIZE)
+KNOWN_BOXES = (RED_BLOCK, BLACK_BOX, LARGE_BOX)
+FALLBACK_BOX_DENSITY = 500.0  # kg/m^3 of a box whose size matches none of the known boxes
+
+
+def box_body(size: Sequence[float], density: float = FALLBACK_BOX_DENSITY) -> BoxBody:
+    """The known box of this size (a scene box's ``size``), else a uniform box of ``density``."""
+    for box in KNOWN_BOXES:
+        if np.allclose(box.size, size, atol=1e-6):
+            return box
+    return BoxBody.uniform(density * float(np.prod(size)), tuple(size))
+
+
 @dataclass(frozen=True)
 class Scene:
     """A complete sorting set-up. ``sorting`` maps each colour to the destinations (table or bin
@@ -420,11 +458,6 @@ def scene_to_dict(scene: Scene) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # Generators for the scalability experiment
 # --------------------------------------------------------------------------------------------
-# Physical box sizes (notes §6.3): x, y, z in metres.
-RED_BLOCK_SIZE: Vec3 = (0.06, 0.06, 0.17)
-BLACK_BOX_SIZE: Vec3 = (0.065, 0.055, 0.17)
-LARGE_BOX_SIZE: Vec3 = (0.18, 0.18, 0.2)
-
 # Generated layouts. Within a group, boxes stand in a row along the robot's forward axis, ROW_PITCH
 # apart: close enough that each one sits in the side-approach corridor of the next one out, far enough
 # that it does not reach the one after that. Groups stand GROUP_GAP (x) / LANE_PITCH (y) apart, clear
@@ -531,19 +564,26 @@ def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) ->
 
 
 __all__ = [
+    "BLACK_BOX",
     "BLACK_BOX_SIZE",
     "Belt",
     "Bin",
     "Box",
+    "BoxBody",
     "COLOURS",
+    "FALLBACK_BOX_DENSITY",
+    "KNOWN_BOXES",
+    "LARGE_BOX",
     "LARGE_BOX_SIZE",
     "OrientedBox",
+    "RED_BLOCK",
     "RED_BLOCK_SIZE",
     "Robot",
     "Scene",
     "SceneError",
     "Surface",
     "Table",
+    "box_body",
     "generate_clutter_scene",
     "generate_conveyor_scene",
     "load_scene",

@@ -1,4 +1,9 @@
-"""Batched spatial algebra in *batch-last* layout, and a robot's constants in the form it needs.
+"""Rotations and batched spatial algebra in *batch-last* layout, and a robot's constants in the form
+the dynamics algorithms need.
+
+Rotation helpers (any batch shape ``[...]``): `rpy_to_matrix` (URDF roll-pitch-yaw), `skew`,
+`quaternion_to_matrix` / `matrix_to_quaternion` (unit quaternions (w, x, y, z)), `yaw_pose`, `yaw_quaternion`,
+`rotation_error`, `angle_of_rotation`, `rotation_log`.
 
 The dynamics algorithms work on columns: a motion vector (angular, linear) or force (moment, force)
 of a whole batch is one ``[6, M]`` tensor, optionally with a direction axis ``[6, T, M]``. Rows are
@@ -16,10 +21,85 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
-from .robot import RobotModel, skew
+if TYPE_CHECKING:  # annotations only: the robot model builds on this module
+    from .robot import RobotModel
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> torch.Tensor:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll), float64."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    return torch.tensor(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ],
+        dtype=torch.float64,
+    )
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """[..., 3] -> [..., 3, 3] cross-product matrix, skew(a) @ b = a x b."""
+    zero = torch.zeros_like(v[..., 0])
+    return torch.stack(
+        [
+            torch.stack([zero, -v[..., 2], v[..., 1]], -1),
+            torch.stack([v[..., 2], zero, -v[..., 0]], -1),
+            torch.stack([-v[..., 1], v[..., 0], zero], -1),
+        ],
+        -2,
+    )
+
+
+def quaternion_to_matrix(quat: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (w, x, y, z) ``[..., 4]`` (normalised here) -> rotations ``[..., 3, 3]``."""
+    w, x, y, z = (quat / quat.norm(dim=-1, keepdim=True)).unbind(-1)
+    return torch.stack((
+        torch.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
+        torch.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
+        torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1)), -2)
+
+
+def matrix_to_quaternion(rotation: torch.Tensor) -> torch.Tensor:
+    """Rotations ``[..., 3, 3]`` -> unit quaternions (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    m = rotation
+    trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    candidates = torch.stack((
+        torch.stack((1 + trace, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1),
+        torch.stack((m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - trace, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]), -1),
+        torch.stack((m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - trace, m[..., 1, 2] + m[..., 2, 1]), -1),
+        torch.stack((m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - trace), -1),
+    ), -2)
+    pivots = torch.stack((trace, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]), -1).argmax(-1)
+    quat = torch.gather(candidates, -2, pivots[..., None, None].expand(*pivots.shape, 1, 4))[..., 0, :]
+    quat = quat / quat.norm(dim=-1, keepdim=True)
+    return quat * torch.where(quat[..., :1] < 0, -1.0, 1.0)
+
+
+def yaw_pose(position, yaw: float = 0.0) -> np.ndarray:
+    """The 4x4 pose (numpy) at ``position`` rotated by ``yaw`` (rad) about z."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    transform = np.eye(4)
+    transform[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    transform[:3, 3] = position
+    return transform
+
+
+def yaw_quaternion(yaw: float) -> list[float]:
+    """The unit quaternion (w, x, y, z) of a rotation by ``yaw`` (rad) about z."""
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def rotation_error(rotation: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """sin(angle) * axis of rotation @ target^T in world axes, ``[..., 3]``: smooth, = the angle error when small."""
+    e = rotation @ target.transpose(-1, -2)
+    return 0.5 * torch.stack((e[..., 2, 1] - e[..., 1, 2], e[..., 0, 2] - e[..., 2, 0], e[..., 1, 0] - e[..., 0, 1]), -1)
 
 # Rz(q) = cos q * _C + sin q * _S + _ONE
 _C = torch.diag(torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64))

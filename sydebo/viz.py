@@ -5,7 +5,7 @@
   an animation: the arm follows the joint trajectory, a held box moves rigidly with the hand, a box
   released at speed flies ballistically until it lands, boxes recorded in a segment's
   ``object_poses`` follow those poses, untouched belt boxes and the belt's stripes move at the belt
-  velocity.
+  velocity (the frames of `sydebo.playback`).
 * `LiveViewer` is the live viewer for notebooks. It starts meshcat's server itself, changed in two
   ways: its web server binds to 127.0.0.1 only (meshcat's own listens on every interface), and it
   exits when the process that started it dies (meshcat starts it in a new session, where it outlives
@@ -29,21 +29,21 @@ import os
 import subprocess
 import sys
 import threading
-import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from .robot import RobotModel, load_robot, rpy_to_matrix
-from .trajectory import RunData, as_rundata
+from . import playback
+from .robot import RobotModel, load_robot, urdf_shapes
+from .spatial import yaw_pose
+from .trajectory import as_rundata
 
-GRAVITY = 9.81
 TABLE_COLOUR = 0x9b7653
 BELT_COLOUR = 0x303030
 BIN_COLOUR = 0x8a8f99
 BOX_COLOURS = {"red": 0xd62020, "black": 0x1a1a1a}
+DEFAULT_LINK_COLOUR = 0x888888  # a URDF visual without a material
 
 
 class VizError(ValueError):
@@ -55,8 +55,8 @@ class ReplayConfig:
     """``fps``: animation frames per second of plan time; ``throw_speed``: a box released faster
     than this (m/s) flies; ``belt_stripe_spacing`` (m) of the belt's moving marks."""
 
-    fps: float = 25.0
-    throw_speed: float = 0.3
+    fps: float = playback.DEFAULT_FPS
+    throw_speed: float = playback.THROW_SPEED
     belt_stripe_spacing: float = 0.25
     play: bool = True
 
@@ -130,53 +130,6 @@ def offline_visualizer():
 # ------------------------------------------------------------------------------------------------
 # Geometry
 # ------------------------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class Visual:
-    link: str
-    kind: str  # "box", "cylinder", "sphere"
-    size: tuple[float, ...]  # box: (x, y, z); cylinder: (radius, length); sphere: (radius,)
-    origin: np.ndarray  # 4x4 in the link frame
-    colour: int
-
-
-def _rgb(rgba: str) -> int:
-    r, g, b = (min(255, max(0, int(round(float(v) * 255)))) for v in rgba.split()[:3])
-    return (r << 16) | (g << 8) | b
-
-
-def urdf_visuals(urdf_path: str | Path) -> list[Visual]:
-    """The primitive visuals of a URDF (meshes are not supported and raise `VizError`)."""
-    root = ET.parse(urdf_path).getroot()
-    materials = {m.get("name"): _rgb(m.find("color").get("rgba")) for m in root.findall("material")
-                 if m.find("color") is not None}
-    visuals = []
-    for link in root.findall("link"):
-        for visual in link.findall("visual"):
-            origin = visual.find("origin")
-            xyz = [float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()]
-            rpy = [float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()]
-            transform = np.eye(4)
-            transform[:3, :3] = rpy_to_matrix(*rpy).numpy()
-            transform[:3, 3] = xyz
-            material = visual.find("material")
-            colour = 0x888888
-            if material is not None:
-                colour = materials.get(material.get("name"), colour)
-                if material.find("color") is not None:
-                    colour = _rgb(material.find("color").get("rgba"))
-            geometry = visual.find("geometry")[0]
-            if geometry.tag == "box":
-                size = tuple(float(v) for v in geometry.get("size").split())
-            elif geometry.tag == "cylinder":
-                size = (float(geometry.get("radius")), float(geometry.get("length")))
-            elif geometry.tag == "sphere":
-                size = (float(geometry.get("radius")),)
-            else:
-                raise VizError(f"{urdf_path}: link {link.get('name')} has a {geometry.tag} visual; only primitives are drawn")
-            visuals.append(Visual(link.get("name"), geometry.tag, size, transform, colour))
-    return visuals
-
-
 def _geometry(kind: str, size):
     import meshcat.geometry as g
 
@@ -191,21 +144,6 @@ def _geometry(kind: str, size):
 _CYLINDER_FIX = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
 
 
-def _pose(position, yaw: float = 0.0) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    transform = np.eye(4)
-    transform[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    transform[:3, 3] = position
-    return transform
-
-
-def _quat_matrix(wxyz) -> np.ndarray:
-    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: ReplayConfig = ReplayConfig()) -> None:
     """Draw the scene (and the robot at ``q``, default zeros) into a meshcat visualizer ``vis``."""
     import meshcat.geometry as g
@@ -213,20 +151,21 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
     robot = robot or load_robot(scene.robot.model)
     vis["sydebo"].delete()
     root = vis["sydebo"]
-    for visual_index, visual in enumerate(urdf_visuals(robot.urdf_path)):
+    for visual_index, visual in enumerate(urdf_shapes(robot.urdf_path, "visual")):
         origin = visual.origin @ _CYLINDER_FIX if visual.kind == "cylinder" else visual.origin
         node = root["robot"][visual.link][f"visual_{visual_index}"]
-        node.set_object(_geometry(visual.kind, visual.size), g.MeshLambertMaterial(color=visual.colour))
+        colour = DEFAULT_LINK_COLOUR if visual.colour is None else visual.colour
+        node.set_object(_geometry(visual.kind, visual.size), g.MeshLambertMaterial(color=colour))
         node.set_transform(origin)
     for table in scene.tables:
         node = root["tables"][table.name]
         node.set_object(g.Box([table.size[0], table.size[1], table.thickness]), g.MeshLambertMaterial(color=TABLE_COLOUR))
-        node.set_transform(_pose((*table.centre, table.top_z - table.thickness / 2), table.yaw))
+        node.set_transform(yaw_pose((*table.centre, table.top_z - table.thickness / 2), table.yaw))
     if scene.belt is not None:
         belt = scene.belt
         node = root["belt"]["surface"]
         node.set_object(g.Box([belt.size[0], belt.size[1], belt.thickness]), g.MeshLambertMaterial(color=BELT_COLOUR))
-        node.set_transform(_pose((*belt.centre, belt.top_z - belt.thickness / 2), belt.yaw))
+        node.set_transform(yaw_pose((*belt.centre, belt.top_z - belt.thickness / 2), belt.yaw))
         spacing = config.belt_stripe_spacing
         for i, offset in enumerate(np.arange(-6.0, 6.0, spacing)):
             stripe = root["belt"]["stripes"][f"stripe_{i}"]
@@ -234,7 +173,7 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
             local = np.array([0.0, offset])
             c, s = math.cos(belt.yaw), math.sin(belt.yaw)
             xy = np.array(belt.centre) + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
-            stripe.set_transform(_pose((*xy, belt.top_z + 0.001), belt.yaw))
+            stripe.set_transform(yaw_pose((*xy, belt.top_z + 0.001), belt.yaw))
     for bin_ in scene.bins:
         depth, width, height = bin_.size
         wall = 0.01
@@ -243,135 +182,32 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
                  "wall_x-": ([-depth / 2 + wall / 2, 0, height / 2], [wall, width, height]),
                  "wall_y+": ([0, width / 2 - wall / 2, height / 2], [depth, wall, height]),
                  "wall_y-": ([0, -width / 2 + wall / 2, height / 2], [depth, wall, height])}
-        base = _pose((*bin_.centre, bin_.bottom_z), bin_.yaw)
+        base = yaw_pose((*bin_.centre, bin_.bottom_z), bin_.yaw)
         for part, (position, size) in parts.items():
             node = root["bins"][bin_.name][part]
             node.set_object(g.Box(size), g.MeshLambertMaterial(color=BIN_COLOUR))
-            node.set_transform(base @ _pose(position))
+            node.set_transform(base @ yaw_pose(position))
     for box in scene.boxes:
         node = root["boxes"][box.name]
         node.set_object(g.Box(list(box.size)), g.MeshLambertMaterial(color=BOX_COLOURS.get(box.colour, 0x3060c0)))
-        node.set_transform(_pose(box.position, box.yaw))
+        node.set_transform(yaw_pose(box.position, box.yaw))
     q = np.zeros(robot.nq) if q is None else np.asarray(q, dtype=float)
-    for link, transform in link_poses(robot, scene, q[None]).items():
+    for link, transform in playback.link_poses(robot, scene, q[None]).items():
         root["robot"][link].set_transform(transform[0])
     # look at the robot's workspace from the front left, above
     base = np.array(scene.robot.position)
-    vis["/Cameras/default"].set_transform(_pose(base + [0.4, 0.0, 0.0]))
+    vis["/Cameras/default"].set_transform(yaw_pose(base + [0.4, 0.0, 0.0]))
     vis["/Cameras/default/rotated/<object>"].set_property("position", [2.2, 1.2, 1.6])
-
-
-def link_poses(robot: RobotModel, scene, q: np.ndarray) -> dict[str, np.ndarray]:
-    """World poses [F, 4, 4] of every URDF link that has visuals, at joint positions ``q`` [F, 7]."""
-    from .kinematics import frame_pose
-
-    base = _pose(scene.robot.position, scene.robot.yaw)
-    links = sorted({v.link for v in urdf_visuals(robot.urdf_path)})
-    out = {}
-    with torch.no_grad():
-        qt = torch.as_tensor(q, dtype=torch.float64)
-        for link in links:
-            out[link] = base @ frame_pose(robot, qt, link).numpy()
-    return out
 
 
 # ------------------------------------------------------------------------------------------------
 # Replay
 # ------------------------------------------------------------------------------------------------
-def _rest_height(scene, xy, half_height: float) -> float:
-    """Centre height at which a falling box of half height ``half_height`` lands at ``xy``."""
-    best = half_height  # the floor
-    for surface in scene.surfaces():
-        if surface.contains_xy(xy):
-            best = max(best, surface.top_z + half_height)
-    for bin_ in scene.bins:
-        local = (np.asarray(xy) - bin_.centre) @ np.array([[math.cos(bin_.yaw), math.sin(bin_.yaw)],
-                                                           [-math.sin(bin_.yaw), math.cos(bin_.yaw)]]).T
-        if np.all(np.abs(local) <= np.array(bin_.size[:2]) / 2):
-            best = max(best, bin_.bottom_z + 0.01 + half_height)
-    return best
-
-
-def object_poses(run: RunData, scene, times: np.ndarray, hand: np.ndarray, config: ReplayConfig = ReplayConfig()
-                 ) -> dict[str, np.ndarray]:
-    """World poses [F, 4, 4] of every box at ``times``, given the hand's poses [F, 4, 4] (see the
-    module docstring for the rules)."""
-    names = {box.name for box in scene.boxes}
-    for segment in run.segments:
-        unknown = ({segment.held_object} - {None} | set(segment.object_poses)) - names
-        if unknown:
-            raise VizError(f"segment {segment.action!r} moves {sorted(unknown)}, which scene {scene.name!r} lacks")
-    starts = np.array([s.t_start for s in run.segments])
-    ends = np.array([s.t_end for s in run.segments])
-    index = np.searchsorted(starts, times, side="right") - 1
-    active = np.where((index >= 0) & (times <= ends[np.clip(index, 0, None)] + 1e-12), index, -1)
-    out = {}
-    dt = 1.0 / config.fps
-    for box in scene.boxes:
-        on_belt = scene.belt is not None and scene.support_of(box) is scene.belt
-        pose = _pose(box.position, box.yaw)
-        moved, attached, relative, velocity, flying = False, False, None, np.zeros(3), False
-        previous = pose.copy()
-        poses = np.empty((times.size, 4, 4))
-        for f, t in enumerate(times):
-            segment = run.segments[active[f]] if active[f] >= 0 else None
-            if segment is not None and box.name in segment.object_poses:
-                recorded = segment.object_poses[box.name]
-                position = np.array([np.interp(t, segment.t, recorded[:, j]) for j in range(3)])
-                k = min(int(np.searchsorted(segment.t, t, side="right")) - 1, segment.t.size - 1)
-                pose = np.eye(4)
-                pose[:3, :3] = _quat_matrix(recorded[max(k, 0), 3:])
-                pose[:3, 3] = position
-                moved, attached, flying = True, False, False
-            elif segment is not None and segment.held_object == box.name:
-                if not attached:
-                    relative = np.linalg.inv(hand[f]) @ pose
-                    attached = True
-                pose = hand[f] @ relative
-                moved, flying = True, False
-            else:
-                if attached:  # just released
-                    attached = False
-                    velocity = (pose[:3, 3] - previous[:3, 3]) / dt
-                    flying = np.linalg.norm(velocity) > config.throw_speed
-                if flying:
-                    velocity[2] -= GRAVITY * dt
-                    position = pose[:3, 3] + velocity * dt
-                    rest = _rest_height(scene, position[:2], box.size[2] / 2)
-                    if position[2] <= rest:
-                        position[2], flying = rest, False
-                    pose = pose.copy()
-                    pose[:3, 3] = position
-                elif not moved and on_belt:
-                    pose = _pose(scene.box_position_at(box.name, float(t)), box.yaw)
-            previous = poses[f - 1] if f > 0 else pose
-            poses[f] = pose
-        out[box.name] = poses
-    return out
-
-
-def replay_frames(run: RunData, scene, robot: RobotModel | None = None, config: ReplayConfig = ReplayConfig()):
-    """Times, link poses and box poses of a replay at ``config.fps``."""
-    run = as_rundata(run)
-    if not run.segments:
-        raise VizError("the run has no segments to replay")
-    robot = robot or load_robot(scene.robot.model)
-    series = run.concatenated()
-    times = np.arange(series["t"][0], series["t"][-1] + 1e-9, 1.0 / config.fps)
-    q = np.stack([np.interp(times, series["t"], series["q"][:, j]) for j in range(robot.nq)], 1)
-    links = link_poses(robot, scene, q)
-    from .kinematics import frame_pose
-
-    with torch.no_grad():
-        hand = _pose(scene.robot.position, scene.robot.yaw) @ frame_pose(robot, torch.from_numpy(q), "wsg_tcp").numpy()
-    return times, links, object_poses(run, scene, times, hand, config)
-
-
 def add_replay(vis, run, scene, robot: RobotModel | None = None, config: ReplayConfig = ReplayConfig()) -> int:
     """Add the run's animation to a visualizer whose scene `build_scene` drew; returns the frame count."""
     from meshcat.animation import Animation
 
-    times, links, boxes = replay_frames(run, scene, robot, config)
+    times, links, boxes = playback.frames(run, scene, robot, config.fps, config.throw_speed)
     animation = Animation(default_framerate=config.fps)
     root = vis["sydebo"]
     belt = scene.belt
@@ -386,7 +222,7 @@ def add_replay(vis, run, scene, robot: RobotModel | None = None, config: ReplayC
                 along = np.linalg.norm(shift)
                 if along > 0:
                     shift = shift / along * (along % config.belt_stripe_spacing)
-                frame["belt"]["stripes"].set_transform(_pose(shift))
+                frame["belt"]["stripes"].set_transform(yaw_pose(shift))
     vis.set_animation(animation, play=config.play, repetitions=1)
     return times.size
 

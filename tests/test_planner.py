@@ -401,7 +401,7 @@ def test_small_conveyor_throw_lands_in_the_far_bin(robot):
 
 def pose_matrix(pose7: np.ndarray) -> np.ndarray:
     """(x, y, z, qw, qx, qy, qz) -> 4x4."""
-    from sydebo.to.contact_models import quaternion_to_matrix
+    from sydebo.spatial import quaternion_to_matrix
 
     matrix = np.eye(4)
     matrix[:3, :3] = quaternion_to_matrix(torch.from_numpy(pose7[3:])).numpy()
@@ -429,11 +429,11 @@ def test_carried_boxes_are_in_the_dynamics_and_their_wrench_is_recorded(scene, r
     """Carrying pieces are optimised with the box merged into the arm (its weight is in τ): λ, the
     gripper's wrench on the box, balances the box's weight while the arm is still (release), and its
     force is m (a − g) with a from finite differences of the recorded box positions while it moves."""
-    from sydebo.contact import box_for_size
+    from sydebo.scenes import box_body
 
     release = refined.segments[3]
     assert release.action.startswith("(release") and release.lam.shape == (release.n_intervals, 6)
-    mass = box_for_size({b.name: b.size for b in scene.boxes}["box_1"]).mass
+    mass = box_body({b.name: b.size for b in scene.boxes}["box_1"]).mass
     weight = np.array([0.0, 0.0, 9.81 * mass])
     # the optimised "still" arm drifts ~1 mm with accelerations up to ~0.3 m/s^2: λ within 5 % of the weight
     assert np.abs(release.lam[:, :3] - weight).max() <= 0.05 * weight[2]

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import torch
 
-from sydebo.contact import box_model
+from sydebo.scenes import box_body
 from sydebo.planner import PlannerConfig, plan, resolve_to_modes
 from sydebo.query.geometry import base_pose
 from sydebo.scenes import load_scene
-from sydebo.to.contact_models import ContactConfig
+from sydebo.to.contact import ContactConfig
 
 from planner_helpers import PUSH_TORQUE_TOLERANCE, push_torque_residuals
 
@@ -83,7 +83,7 @@ def test_contact_force_lies_in_the_friction_cone(stroke, frame):
     assert fn.min() >= -1e-3
     assert (np.hypot(ft, fz) - mu * fn).max() <= 1e-3
     assert piece["friction_violation"] <= 1e-3 and piece["friction_residual"] is not None
-    assert np.median(fn) >= 0.5 * ContactConfig().table_friction * 9.81 * box_model((0.18, 0.18, 0.2)).mass
+    assert np.median(fn) >= 0.5 * ContactConfig().table_friction * 9.81 * box_body((0.18, 0.18, 0.2)).mass
     assert np.all(segment.lam[:, 3:] == 0.0)  # the contact point is the TCP: no torque about it
 
 

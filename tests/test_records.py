@@ -163,8 +163,9 @@ def test_every_message_matches_its_json_schema(run_dir):
 def test_foxglove_frame_transforms(run_dir, run_data):
     """``/tf`` is Foxglove's ``foxglove.FrameTransforms`` (its field names) holding the replay's frames."""
     from mcap.reader import make_reader
+    from scipy.spatial.transform import Rotation  # an independent quaternion convention check
 
-    from sydebo import viz
+    from sydebo import playback
     from sydebo.scenes import load_scene
 
     with open(run_dir / "run.mcap", "rb") as stream:
@@ -175,7 +176,7 @@ def test_foxglove_frame_transforms(run_dir, run_data):
     assert (schema.name, schema.encoding, channel.message_encoding) == ("foxglove.FrameTransforms", "jsonschema", "json")
     item = json.loads(schema.data)["properties"]["transforms"]["items"]
     assert set(item["required"]) == {"timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"}
-    times, links, boxes = viz.replay_frames(run_data, load_scene("clutter"))
+    times, links, boxes = playback.frames(run_data, load_scene("clutter"))
     frames = {**links, **boxes}
     assert len(messages) == times.size and "box_0" in frames and "iiwa_link_7" in frames
     worst = 0.0
@@ -188,7 +189,7 @@ def test_foxglove_frame_transforms(run_dir, run_data):
             pose = frames[tf["child_frame_id"]][f]
             p, r = tf["translation"], tf["rotation"]
             worst = max(worst, np.abs(np.array([p["x"], p["y"], p["z"]]) - pose[:3, 3]).max(),
-                        np.abs(viz._quat_matrix([r["w"], r["x"], r["y"], r["z"]]) - pose[:3, :3]).max())
+                        np.abs(Rotation.from_quat([r["x"], r["y"], r["z"], r["w"]]).as_matrix() - pose[:3, :3]).max())
     assert worst <= 1e-12
     # the held box moves with the hand in segment 1, as in the replay
     box = np.array([[tf["translation"][k] for k in "xyz"] for *_, m in messages for tf in m["transforms"]

@@ -79,7 +79,7 @@ def test_fingertip_sites_match_planning_kinematics(robot):
         mujoco.mj_kinematics(plant.model, data)
         for site, name in zip(plant.fingertip_sites, sim.FINGERTIPS):
             ours = frame_pose(robot, torch.from_numpy(q), name)[:3, 3].numpy()
-            world = sim._world_from_base(plant, ours[None])[0]
+            world = sim.tracking._world_from_base(plant, ours[None])[0]
             np.testing.assert_allclose(data.site_xpos[site], world, atol=1e-9)
     assert np.allclose(world[:2], scene.robot.position[:2], atol=1.0)  # placed at the scene's base
 
@@ -253,7 +253,7 @@ def test_box_stays_held_through_a_wait_between_two_holds(robot, smooth_run):
     a = Segment(first.action, first.t, first.q, first.qd, first.tau, held_object="box_0")
     run = RunData([a, later(a.t_end + 0.1, "box_0"), later(a.t_end + 2.2, None)])  # 0.1 s waits between
     ref = sim.reference(run, 1e-3, robot)
-    held = np.array(sim._held_objects(run, ref), dtype=object)
+    held = np.array(sim.tracking._held_objects(run, ref), dtype=object)
     assert ref.waiting.sum() == 2 * 100
     first_wait, second_wait = np.flatnonzero(ref.waiting)[:100], np.flatnonzero(ref.waiting)[100:]
     assert set(held[first_wait]) == {"box_0"} and set(held[second_wait]) == {None}

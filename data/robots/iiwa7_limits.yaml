@@ -1,3 +1,5 @@
+# The tool centre point: midway between the WSG-50 fingertips, the frame that grasps, places and pushes.
+tcp_frame: wsg_tcp
 # Planning limits of the IIWA7 used by the trajectory optimiser's projection blocks (DDP-ADMM).
 # Values from the SyDeBO authors' ADMM (notes §9). They are tighter than the URDF limits; the
 # loader intersects q_max with the URDF position limits (J2, J4, J6: 2.0944 rad).

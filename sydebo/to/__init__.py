@@ -2,15 +2,13 @@
 
 Pieces, as in Crocoddyl: dynamics model (`models`) -> cost (`costs`) -> problem (`problem`) ->
 solver (`ddp`, `admm`, with projection `blocks`) -> result (`result`). See docs/to.md. The contact
-modes (hold, push, throw: `contact_models`, `contact_modes`, `contact_blocks`) register in
-``MODES``; see docs/contact.md.
+modes (hold, push, throw: the `contact` package -- models, modes, blocks, problem builders and the
+solve entry point) register in ``MODES``; see docs/contact.md.
 """
 
 from .admm import ADMMOptions, solve_admm
 from .blocks import BoxBlock, ProjectionBlock, default_blocks, joint_position_box, joint_velocity_box, torque_box
-from .contact_blocks import FrictionConeBlock, contact_blocks, normal_force_block
-from .contact_models import HoldModel, PushModel, ThrowModel
-from .contact_modes import CONTACT_MODES
+from .contact import CONTACT_MODES, FrictionConeBlock, HoldModel, PushModel, ThrowModel, contact_blocks, normal_force_block
 from .costs import Proximal, QuadraticCost
 from .ddp import DDPOptions, solve_ddp
 from .models import ArmModel, DynamicsModel, LinearModel

@@ -15,7 +15,10 @@ from collections.abc import Sequence
 
 import torch
 
+from ..kinematics import frame_pose
 from ..robot import RobotModel
+from ..scenes import LARGE_BOX
+from .contact import push_problem
 from .problem import OCProblem
 
 # Start and goal joint positions (rad) of the Fig. 9 Move segment, both at rest.
@@ -53,16 +56,13 @@ def reach_problem(robot: RobotModel, N: int = 100, dt: float = 0.01) -> OCProble
 
 
 def fig9_push_problem(robot: RobotModel, N: int = 100, dt: float = 0.01, travel: float = 0.15) -> OCProblem:
-    """The Fig. 9 Push segment: from `FIG9_PUSH_START` at rest the large box (`sydebo.contact.LARGE_BOX`,
+    """The Fig. 9 Push segment: from `FIG9_PUSH_START` at rest the large box (`sydebo.scenes.LARGE_BOX`,
     centre 0.09 m ahead of the TCP along its approach axis on the table) is pushed ``travel`` metres
     along that axis in ``N`` knots ``dt`` seconds apart (paper size N = 100, dt = 0.01 s). The box's
     target is ``problem.x_goal[:, problem.layout_slice("x", "box_position")]``.
     """
-    from ..contact import LARGE_BOX, push_problem  # the contact segments build on this package
-    from ..kinematics import frame_pose
-
     q = torch.as_tensor(FIG9_PUSH_START, dtype=robot.dtype, device=robot.device)
-    pose = frame_pose(robot, q, "wsg_tcp")
+    pose = frame_pose(robot, q, robot.tcp_frame)
     direction = pose[:2, 0] / pose[:2, 0].norm()
     box = pose[:2, 3] + LARGE_BOX.size[0] / 2 * direction
     return push_problem(robot, rest_state(FIG9_PUSH_START, robot.dtype, robot.device), box, box + travel * direction,

@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 import torch
 
-from sydebo.contact import BOX_TOO_HEAVY, BoxObject, RED_BLOCK, BLACK_BOX, diagnose, hold_problem, solve_contact
+from sydebo.scenes import BLACK_BOX, RED_BLOCK, BoxBody
+from sydebo.spatial import quaternion_to_matrix, rotation_error
+from sydebo.to.contact import BOX_TOO_HEAVY, diagnose, hold_problem, solve_contact
 from sydebo.robot import load_robot
 from sydebo.to import ADMMOptions, DDPOptions, solve_ddp
-from sydebo.to.contact_models import gripper_point, quaternion_to_matrix, rotation_error
+from sydebo.to.contact import gripper_point
 
 from .oracles import pinocchio_model
 
@@ -118,7 +120,7 @@ def test_held_segment_drift(robot):
 
 
 def test_box_too_heavy_gets_a_status(robot):
-    heavy = BoxObject.uniform(60.0, (0.2, 0.2, 0.2))
+    heavy = BoxBody.uniform(60.0, (0.2, 0.2, 0.2))
     problem = hold_problem(robot, _rest(Q_START).expand(2, 14), _rest(Q_START + Q_MOVE), 10, 0.05,
                            box=[RED_BLOCK, heavy], grasp_position=GRASP)
     assert diagnose(problem) == (None, BOX_TOO_HEAVY)

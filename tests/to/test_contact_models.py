@@ -6,10 +6,12 @@ import pytest
 import torch
 from torch.func import jvp
 
-from sydebo.contact import ContactConfig, LARGE_BOX, BLACK_BOX, hold_problem, push_problem, throw_problem
+from sydebo.scenes import BLACK_BOX, LARGE_BOX
+from sydebo.spatial import skew
+from sydebo.to.contact import ContactConfig, hold_problem, push_problem, throw_problem
 from sydebo.kinematics import frame_jacobian, frame_pose
 from sydebo.robot import load_robot
-from sydebo.to.contact_models import gripper_point, skew
+from sydebo.to.contact import gripper_point
 
 DT = torch.float64
 Q_HOLD = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0], dtype=DT)

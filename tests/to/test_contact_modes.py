@@ -5,7 +5,8 @@ the lambda stored per knot is the contact force of the dynamics over that interv
 import pytest
 import torch
 
-from sydebo.contact import (BLACK_BOX, RED_BLOCK, TARGET_OUT_OF_RANGE, hold_problem, push_problem, solve_contact,
+from sydebo.scenes import BLACK_BOX, RED_BLOCK
+from sydebo.to.contact import (TARGET_OUT_OF_RANGE, hold_problem, push_problem, solve_contact,
                             subproblem, throw_problem)
 from sydebo.kinematics import frame_pose
 from sydebo.robot import load_robot

@@ -6,12 +6,13 @@ import pytest
 import scipy.integrate
 import torch
 
-from sydebo.contact import (TARGET_BEHIND_BOX, TARGET_OUT_OF_RANGE, diagnose, push_problem,
+from sydebo.to.contact import (TARGET_BEHIND_BOX, TARGET_OUT_OF_RANGE, diagnose, push_problem,
                             solve_contact, throw_problem)
 from sydebo.kinematics import frame_pose
 from sydebo.robot import load_robot
 from sydebo.to import ADMMOptions, solve_ddp
-from sydebo.to.contact_models import GRAVITY, SLIDING_SPEED
+from sydebo.robot import STANDARD_GRAVITY as GRAVITY
+from sydebo.to.contact.models import SLIDING_SPEED
 from sydebo.to.experiments import fig9_push_problem
 
 DT = torch.float64

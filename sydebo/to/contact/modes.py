@@ -1,8 +1,8 @@
-"""The contact modes' `ModeSpec` registrations: "hold", "push", "throw" (see `sydebo.to.contact_models`).
+"""The contact modes' `ModeSpec` registrations: "hold", "push", "throw" (models: `.models`).
 
 ``OCProblem(robot, x0, x_goal, N, dt, mode="hold")`` uses a default object (the red block held at
-the TCP; the large box pushed along +x at the TCP); `sydebo.contact` builds problems with the
-segment's own object, grasp and contact geometry (passed as the problem's ``model``).
+the TCP; the large box pushed along +x at the TCP); `.problems` builds problems with the segment's
+own object, grasp and contact geometry (passed as the problem's ``model``).
 
 Default weights (diagonals; arm blocks as the free mode's paper weights where the arm has a goal):
 * hold: arm as "free" (Q = 1000 / 100, Qf = 1e6 / 1e3); object pose, twist and lambda 0 (the box
@@ -18,11 +18,9 @@ from __future__ import annotations
 
 import torch
 
-from .contact_models import ContactConfig, HoldModel, PushModel, ThrowModel
-from .problem import MODES, PAPER_Q, PAPER_QF, PAPER_R, ModeSpec
-
-RED_BLOCK = {"mass": 0.1, "inertia": (3.6e-4, 6.15e-5, 3.6e-4)}
-LARGE_BOX = {"mass": 1.0, "inertia": (3.63e-4, 3.63e-4, 6e-5), "half_depth": 0.09}
+from ...scenes import LARGE_BOX, RED_BLOCK
+from ..problem import MODES, PAPER_Q, PAPER_QF, PAPER_R, ModeSpec
+from .models import ContactConfig, HoldModel, PushModel, ThrowModel
 
 
 def _rows(values, dtype=torch.float64) -> torch.Tensor:
@@ -30,13 +28,14 @@ def _rows(values, dtype=torch.float64) -> torch.Tensor:
 
 
 def default_hold_parameters() -> dict[str, torch.Tensor]:
-    return {"mass": _rows([RED_BLOCK["mass"]]), "inertia": _rows(RED_BLOCK["inertia"]),
+    return {"mass": _rows([RED_BLOCK.mass]), "inertia": _rows(RED_BLOCK.inertia),
             "grasp_position": _rows([0.0, 0.0, 0.0]), "grasp_rotation": torch.eye(3, dtype=torch.float64).reshape(1, 9)}
 
 
 def default_push_parameters() -> dict[str, torch.Tensor]:
-    return {"mass": _rows([LARGE_BOX["mass"]]), "table_friction": _rows([0.3]), "pusher_offset": _rows([0.0, 0.0, 0.0]),
-            "contact_offset": _rows([-LARGE_BOX["half_depth"], 0.0]), "contact_height": _rows([0.1]),
+    return {"mass": _rows([LARGE_BOX.mass]), "table_friction": _rows([ContactConfig().table_friction]),
+            "pusher_offset": _rows([0.0, 0.0, 0.0]),
+            "contact_offset": _rows([-LARGE_BOX.size[0] / 2, 0.0]), "contact_height": _rows([0.1]),
             "push_direction": _rows([1.0, 0.0]), "support_velocity": _rows([0.0, 0.0])}
 
 

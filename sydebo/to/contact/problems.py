@@ -1,71 +1,28 @@
-"""Contact segments for the trajectory optimiser: build hold, push and throw problems, check them, solve.
+"""Contact segments for the trajectory optimiser: hold, push and throw problems, and which cannot succeed.
 
 `hold_problem`, `push_problem`, `throw_problem` turn the query's segments (arm start/goal states,
 the box and its grasp or placement, the throw target) into `OCProblem` batches of the contact modes
-(`sydebo.to.contact_models`: arm + box + contact force lambda in the state). `diagnose` names the
-problems that cannot succeed (box too heavy, throw target out of range, push target behind the box),
-and `solve_contact` runs DDP-ADMM with the mode's blocks on the others and gives those a status
-saying why, instead of a NaN. See docs/contact.md.
+(`.models`: arm + box + contact force lambda in the state). `diagnose` names the problems that cannot
+succeed (box too heavy, throw target out of range, push target behind the box); `.solve.solve_contact`
+gives those that status instead of a NaN. See docs/contact.md.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
-
 import numpy as np
 import torch
 
-from sydebo.kinematics import frame_pose
-from sydebo.to import ADMMOptions, OCProblem, TOResult, contact_blocks, solve_admm
-from sydebo.to.contact_models import (GRAVITY, TCP_FRAME, ContactConfig, HoldModel, PushModel, ThrowModel, gripper_point,
-                                      matrix_to_quaternion)
-from sydebo.to.contact_modes import hold_weights, push_weights, throw_weights
-from sydebo.to.ddp import take_model
+from ...kinematics import frame_pose
+from ...robot import STANDARD_GRAVITY
+from ...scenes import LARGE_BOX, RED_BLOCK
+from ...spatial import matrix_to_quaternion
+from ..problem import OCProblem
+from .models import ContactConfig, HoldModel, PushModel, ThrowModel, gripper_point
+from .modes import hold_weights, push_weights, throw_weights
 
 BOX_TOO_HEAVY = "box_too_heavy"
 TARGET_OUT_OF_RANGE = "throw_target_out_of_range"
 TARGET_BEHIND_BOX = "push_target_behind_box"
-
-
-@dataclasses.dataclass(frozen=True)
-class BoxObject:
-    """A box's mass (kg), principal inertia about its centre (kg m^2, box axes) and size (m)."""
-
-    mass: float
-    inertia: tuple[float, float, float]
-    size: tuple[float, float, float]
-
-    @classmethod
-    def uniform(cls, mass: float, size) -> "BoxObject":
-        a, b, c = size
-        return cls(mass, (mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12), tuple(size))
-
-
-# The authors' box models (notes §6.3); the black box's inertia is the uniform cuboid's.
-RED_BLOCK = BoxObject(0.1, (3.6e-4, 6.15e-5, 3.6e-4), (0.06, 0.06, 0.17))
-BLACK_BOX = BoxObject.uniform(0.122, (0.065, 0.055, 0.17))
-LARGE_BOX = BoxObject(1.0, (3.63e-4, 3.63e-4, 6e-5), (0.18, 0.18, 0.2))
-KNOWN_BOXES = (RED_BLOCK, BLACK_BOX, LARGE_BOX)
-
-
-FALLBACK_BOX_DENSITY = 500.0  # kg/m^3 of a box whose size matches none of the notes' models
-
-
-def box_model(size, density: float = FALLBACK_BOX_DENSITY) -> BoxObject:
-    """The notes' box model of this size (`box_for_size`), else a uniform box of ``density``."""
-    try:
-        return box_for_size(size)
-    except ValueError:
-        return BoxObject.uniform(density * float(np.prod(size)), tuple(size))
-
-
-def box_for_size(size) -> BoxObject:
-    """The known box (red block, black box, large box) with this size (a scene box's ``size``)."""
-    for box in KNOWN_BOXES:
-        if np.allclose(box.size, size, atol=1e-6):
-            return box
-    raise ValueError(f"no known box of size {tuple(size)}; known: {[b.size for b in KNOWN_BOXES]}")
 
 
 def _rows(value, B, dtype, device, width=None) -> torch.Tensor:
@@ -130,7 +87,7 @@ def hold_problem(robot, arm_x0, arm_x_goal, N: int, dt, box=RED_BLOCK, grasp_pos
                  config: ContactConfig = ContactConfig(), **weights) -> OCProblem:
     """A batch of held-box segments (mode "hold"): arm states (q, qd) ``[B, 14]`` from start to goal.
 
-    ``box``: a `BoxObject` or one per problem; ``grasp_position`` ``[B or 1, 3]`` / ``grasp_rotation``
+    ``box``: a `sydebo.scenes.BoxBody` or one per problem; ``grasp_position`` ``[B or 1, 3]`` / ``grasp_rotation``
     ``[B or 1, 3, 3]``: the box centre and axes in the TCP frame (the query's ``HeldBox`` pose; default
     at the TCP, aligned). The box starts exactly at its grasp; x0's lambda is the contact force there
     under the quasi-static torque. ``weights``: Q, R, Qf, u_ref overrides (default: `hold_weights`).
@@ -182,7 +139,7 @@ def push_problem(robot, arm_x0, box_position, box_target, N: int, dt, box=LARGE_
     dtype, device, n = robot.dtype, robot.device, robot.nq
     box_position = _rows(box_position, B, dtype, device, 2)
     box_target = _rows(box_target, B, dtype, device, 2)
-    pose = frame_pose(robot, x0[:, :n], TCP_FRAME)
+    pose = frame_pose(robot, x0[:, :n], robot.tcp_frame)
     heading = pose[:, :2, 0] if direction is None else _rows(direction, B, dtype, device, 2)
     params = {"mass": _rows([[b.mass] for b in _boxes(box, B)], B, dtype, device),
               "table_friction": _rows([[config.table_friction]], B, dtype, device),
@@ -222,7 +179,7 @@ def _reach_bounds(robot, grasp_offset: torch.Tensor) -> torch.Tensor:
     """Upper bounds [B, n] on the distance from each joint's axis to the held box centre (triangle
     inequality over the link offsets, the TCP frame offset and the grasp offset)."""
     links = robot.joint_translation.norm(dim=-1)  # offset of joint i from joint i-1 (body i-1 frame)
-    tcp = robot.frame(TCP_FRAME)
+    tcp = robot.frame(robot.tcp_frame)
     tail = tcp.translation.norm() + grasp_offset.norm(dim=-1)  # [B]
     outward = torch.flip(torch.cumsum(torch.flip(links[1:], (0,)), 0), (0,))  # sum_{j>i} |t_j|, i = 0..n-2
     outward = torch.cat((outward, outward.new_zeros(1)))
@@ -239,7 +196,7 @@ def throw_range_bound(robot, problem: OCProblem) -> torch.Tensor:
     speed = (radii * limits[None]).sum(-1)
     reach = radii[:, 0] + robot.joint_translation[0].norm()
     height = (reach - params["target_height"].expand(problem.B, 1)[:, 0]).clamp_min(0.0)
-    flight = speed / GRAVITY * torch.sqrt(speed * speed + 2 * GRAVITY * height)
+    flight = speed / STANDARD_GRAVITY * torch.sqrt(speed * speed + 2 * STANDARD_GRAVITY * height)
     return reach + flight
 
 
@@ -272,70 +229,3 @@ def diagnose(problem: OCProblem) -> tuple[str | None, ...]:
         direction = model.params["push_direction"].expand(problem.B, 2)
         flag((travel * direction).sum(-1) <= 0, TARGET_BEHIND_BOX)
     return tuple(reasons)
-
-
-# -- solving -------------------------------------------------------------------------------------
-
-
-def subproblem(problem: OCProblem, index: torch.Tensor) -> OCProblem:
-    """The problems ``index`` of a batch, as a problem of their own (same mode, model parameters)."""
-    cost = problem.cost
-    return OCProblem(problem.robot, problem.x0[index], problem.x_goal[index], problem.N, problem.dt[index],
-                     Q=cost.Q[index], R=cost.R[index], Qf=cost.Qf[index], u_ref=cost.u_ref[index],
-                     integrator=problem.integrator, mode=problem.mode, model=take_model(problem.model, index),
-                     state_layout=problem.state_layout, control_layout=problem.control_layout)
-
-
-def _scatter(full, part, index, dim):
-    return full.index_copy(dim, index, part.to(full.dtype))
-
-
-def solve_contact(problem: OCProblem, blocks=None, options: ADMMOptions | None = None, **warm) -> TOResult:
-    """DDP-ADMM on the feasible problems of a contact-mode batch; the others get the `diagnose` reason
-    as status, x = x0 at every knot, u = the quasi-static torque and cost inf.
-
-    ``blocks=None``: `contact_blocks` of the mode (contact limits; the friction cone for "push",
-    mu = the model's ``config.gripper_friction``, `ContactConfig`). ``warm``: `solve_admm` warm starts.
-    Contact force per knot: ``result.x[..., problem.layout_slice("x", "lambda")]``.
-    """
-    if problem.mode not in ("hold", "push", "throw"):
-        raise ValueError(f"solve_contact is for the contact modes, got mode {problem.mode!r}")
-    if blocks is None:
-        blocks = contact_blocks(problem.robot, problem.mode, mu=problem.model.config.gripper_friction)
-    reasons = diagnose(problem)
-    feasible = torch.tensor([r is None for r in reasons], device=problem.device)
-    if bool(feasible.all()):
-        return solve_admm(problem, blocks, options, **warm)
-    B, N = problem.B, problem.N
-    x = problem.x0[:, None].expand(B, N + 1, problem.nx).clone()
-    u = problem.model.quasi_static_control(problem.x0)[:, None].expand(B, N, problem.nu).clone()
-    status = list(reasons)
-    cost = torch.full((B,), math.inf, dtype=problem.dtype, device=problem.device)
-    zeros = torch.zeros(B, dtype=problem.dtype, device=problem.device)
-    if not bool(feasible.any()):
-        return TOResult(x=x, u=u, cost=cost, status=tuple(status), iterations=torch.zeros(B, dtype=torch.int64),
-                        cost_history=cost[None], defect=zeros, reg=zeros, wall_time=0.0, x_bar=x, u_bar=u)
-    index = feasible.nonzero().flatten()
-    part = solve_admm(subproblem(problem, index), blocks, options,
-                      **{k: (v if not isinstance(v, torch.Tensor) else v[index]) for k, v in warm.items()})
-    for i, b in enumerate(index.tolist()):
-        status[b] = part.status[i]
-    history = cost[None].expand(part.cost_history.shape[0], B).clone()
-
-    def per_block(values, dim):
-        out = {}
-        for name, value in values.items():
-            shape = list(value.shape)
-            shape[dim] = B
-            out[name] = _scatter(torch.zeros(shape, dtype=value.dtype, device=value.device), value, index, dim)
-        return out
-
-    return TOResult(
-        x=_scatter(x, part.x, index, 0), u=_scatter(u, part.u, index, 0), cost=_scatter(cost, part.cost, index, 0),
-        status=tuple(status), iterations=_scatter(torch.zeros(B, dtype=torch.int64), part.iterations, index, 0),
-        cost_history=_scatter(history, part.cost_history, index, 1), defect=_scatter(zeros, part.defect, index, 0),
-        reg=_scatter(zeros, part.reg, index, 0), wall_time=part.wall_time, timings=part.timings,
-        x_bar=_scatter(x, part.x_bar, index, 0), u_bar=_scatter(u, part.u_bar, index, 0),
-        residuals=per_block(part.residuals, 1), dual_residuals=per_block(part.dual_residuals, 1),
-        duals=per_block(part.duals, 0), projections=per_block(part.projections, 0), rho=per_block(part.rho, 0),
-        admm_iterations=_scatter(torch.zeros(B, dtype=torch.int64), part.admm_iterations, index, 0))

@@ -34,13 +34,13 @@ import torch
 from torch.func import jvp, vmap
 
 from sydebo import dynamics
+from sydebo.ballistics import landing_point
 from sydebo.kinematics import body_poses
-from sydebo.spatial import constants
+from sydebo.robot import STANDARD_GRAVITY
+from sydebo.spatial import constants, quaternion_to_matrix, rotation_error
 
-TCP_FRAME = "wsg_tcp"
 BAUMGARTE_RATE = 50.0  # 1/s: critically damped, time constant 20 ms (2 dt at dt = 0.01)
 SLIDING_SPEED = 1e-3  # m/s: Coulomb friction smoothed as v / sqrt(|v|^2 + SLIDING_SPEED^2)
-GRAVITY = 9.81
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,45 +68,6 @@ class ContactConfig:
             raise ValueError(f"gripper_friction must be > 0, got {self.gripper_friction}")
 
 
-def skew(v: torch.Tensor) -> torch.Tensor:
-    """[..., 3] -> [..., 3, 3] cross-product matrices."""
-    zero = torch.zeros_like(v[..., 0])
-    x, y, z = v.unbind(-1)
-    return torch.stack((torch.stack((zero, -z, y), -1), torch.stack((z, zero, -x), -1),
-                        torch.stack((-y, x, zero), -1)), -2)
-
-
-def quaternion_to_matrix(quat: torch.Tensor) -> torch.Tensor:
-    """Unit quaternions (w, x, y, z) ``[..., 4]`` (normalised here) -> rotations ``[..., 3, 3]``."""
-    w, x, y, z = (quat / quat.norm(dim=-1, keepdim=True)).unbind(-1)
-    return torch.stack((
-        torch.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
-        torch.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
-        torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1)), -2)
-
-
-def matrix_to_quaternion(rotation: torch.Tensor) -> torch.Tensor:
-    """Rotations ``[..., 3, 3]`` -> unit quaternions (w, x, y, z) with w >= 0 (Shepperd's method)."""
-    m = rotation
-    trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    candidates = torch.stack((
-        torch.stack((1 + trace, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1),
-        torch.stack((m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - trace, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]), -1),
-        torch.stack((m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - trace, m[..., 1, 2] + m[..., 2, 1]), -1),
-        torch.stack((m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - trace), -1),
-    ), -2)
-    pivots = torch.stack((trace, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]), -1).argmax(-1)
-    quat = torch.gather(candidates, -2, pivots[..., None, None].expand(*pivots.shape, 1, 4))[..., 0, :]
-    quat = quat / quat.norm(dim=-1, keepdim=True)
-    return quat * torch.where(quat[..., :1] < 0, -1.0, 1.0)
-
-
-def rotation_error(rotation: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """sin(angle) * axis of rotation @ target^T in world axes, ``[..., 3]``: smooth, = the angle error when small."""
-    e = rotation @ target.transpose(-1, -2)
-    return 0.5 * torch.stack((e[..., 2, 1] - e[..., 1, 2], e[..., 0, 2] - e[..., 2, 0], e[..., 1, 0] - e[..., 0, 1]), -1)
-
-
 def gripper_point(robot, q: torch.Tensor, qd: torch.Tensor, offset: torch.Tensor):
     """A point fixed to the gripper at ``offset`` (TCP frame), for flat samples ``[M, n]``.
 
@@ -121,7 +82,7 @@ def gripper_point(robot, q: torch.Tensor, qd: torch.Tensor, offset: torch.Tensor
         Jdot_p qd = sum_j qd_j [(w_j x z_j) x (p - o_j) + z_j x (J_p qd - odot_j)].
     """
     k = constants(robot)
-    spec = robot.frame(TCP_FRAME)
+    spec = robot.frame(robot.tcp_frame)
     rotations, positions = body_poses(robot, q)
     tcp_rotation = rotations[:, spec.body] @ spec.rotation
     point = positions[:, spec.body] + (rotations[:, spec.body] @ spec.translation[:, None])[..., 0] \
@@ -503,16 +464,6 @@ class HoldModel(ConstrainedArmModel):
         return layout
 
 
-def ballistic_landing(position: torch.Tensor, velocity: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
-    """Where a point released at ``position`` with ``velocity`` (world, ``[..., 3]``) crosses the plane
-    z = ``height`` (``[..., 1]``) on its way down, ``[..., 2]`` (x, y). If it never reaches that height
-    the apex is used (the discriminant is clamped at 0), so the result stays finite."""
-    vz = velocity[..., 2:3]
-    discriminant = (vz * vz + 2 * GRAVITY * (position[..., 2:3] - height)).clamp_min(1e-12)
-    flight = (vz + torch.sqrt(discriminant)) / GRAVITY
-    return position[..., :2] + velocity[..., :2] * flight
-
-
 class ThrowModel(HoldModel):
     """mode "throw": the hold model during the swing; the box is released at the segment's end.
 
@@ -526,8 +477,8 @@ class ThrowModel(HoldModel):
 
     def outputs(self, phys, params):
         layout = self.layout()
-        return ballistic_landing(phys[:, layout["object_position"]], phys[:, layout["object_linear_velocity"]],
-                                 params["target_height"])
+        return landing_point(phys[:, layout["object_position"]], phys[:, layout["object_linear_velocity"]],
+                                 params["target_height"], STANDARD_GRAVITY)
 
     def layout(self):
         layout = super().layout()
@@ -567,7 +518,7 @@ class PushModel(ConstrainedArmModel):
         box_point = torch.cat((c + params["contact_offset"], params["contact_height"]), -1)
         slip = nu - params["support_velocity"]
         speed = torch.sqrt((slip * slip).sum(-1, keepdim=True) + SLIDING_SPEED ** 2)
-        force = -params["table_friction"] * mass * GRAVITY * slip / speed
+        force = -params["table_friction"] * mass * STANDARD_GRAVITY * slip / speed
         eye2 = torch.eye(2, dtype=q.dtype, device=q.device)
         inverse = eye2 / mass[:, :, None]
         return ObjectTerms(config_rate=nu, inverse_inertia=inverse, force=force,
@@ -582,5 +533,4 @@ class PushModel(ConstrainedArmModel):
 
 
 __all__ = ["BAUMGARTE_RATE", "ConstrainedArmModel", "ContactConfig", "HoldModel", "ObjectTerms", "PushModel", "ThrowModel",
-           "ballistic_landing", "gripper_point", "matrix_to_quaternion", "quaternion_to_matrix", "rotation_error",
-           "skew"]
+           "gripper_point"]

@@ -11,7 +11,7 @@ import dataclasses
 
 import torch
 
-from .blocks import BoxBlock, ProjectionBlock, joint_position_box, joint_velocity_box, torque_box
+from ..blocks import BoxBlock, ProjectionBlock, joint_position_box, joint_velocity_box, torque_box
 
 RHO_FORCE = 1e3  # the authors' experimental force block (notes §5.6)
 # The friction cone's penalty in contact_blocks. The authors' 1e3 left the dynamics gaps open on the
