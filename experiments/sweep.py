@@ -18,7 +18,8 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
-from sydebo.sweep import BACKENDS, SweepConfig, SweepError, pending_points, run_sweep  # noqa: E402
+from sydebo.errors import SydeboError  # noqa: E402
+from sydebo.sweep import BACKENDS, SweepConfig, pending_points, run_sweep  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
 
             table = run_sweep(config, workers=args.workers, out=args.out, backend=args.backend, address=args.address,
                               retry_failed=args.retry_failed, progress=progress)
-    except SweepError as error:
+    except SydeboError as error:
         print(f"sweep: {error}", file=sys.stderr)
         return 2
     columns = ["name", "status", "n_actions", "total_cost", "nodes_expanded", "to_calls", "time_total"]

@@ -52,13 +52,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_plan(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .planner import PlannerConfig, PlannerConfigError, plan
+    from .errors import SydeboError
+    from .planner import PlannerConfig, plan
     from .scenes import SceneError, load_scene
 
     try:
         scene = load_scene(args.scene)
         config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
-    except (OSError, SceneError, PlannerConfigError, ValueError) as error:
+    except (OSError, SceneError, SydeboError) as error:
         print(f"plan: {error}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)  # the TO tensors are small: threads contend (docs/to.md)

@@ -41,12 +41,13 @@ import threading
 import torch
 from torch.autograd import forward_ad
 
+from .errors import SydeboError
 from .robot import RobotModel
 from .spatial import (ABAConstants, aba_constants, constants, cross_force, joint_force_transform, joint_transform,
                       rotate_parameters_z)
 
 
-class DynamicsInputError(ValueError):
+class DynamicsInputError(SydeboError):
     """An input to a dynamics function has the wrong shape, dtype or device."""
 
 

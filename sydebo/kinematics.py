@@ -15,6 +15,7 @@ import math
 import torch
 
 from .dynamics import check_vector
+from .errors import SydeboError
 from .robot import RobotModel
 from .spatial import angle_of_rotation, constants, rotation_log
 
@@ -113,7 +114,7 @@ class IKResult:
 STALL_WINDOW = 10  # IK iterations between progress checks
 
 
-class IKInputError(ValueError):
+class IKInputError(SydeboError):
     """Malformed IK request (target shape, seeds, tolerances)."""
 
 

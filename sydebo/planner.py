@@ -42,6 +42,7 @@ from sydebo.records import load_rundata, write_run
 from sydebo.dynamics import forward_dynamics, rnea
 from sydebo.kinematics import frame_jacobian, frame_pose, inverse_kinematics
 from sydebo.ballistics import flight_position
+from sydebo.config import load, setting, to_mapping, validate
 from sydebo.robot import STANDARD_GRAVITY, PlanningLimits, RobotModel, load_robot, with_payload
 from sydebo.scenes import Scene, box_body, scene_to_dict
 from sydebo.search import EdgeCost, RefineResult, Root, SearchConfig, SearchResult, Solution, search_chain, search_subtask
@@ -71,41 +72,9 @@ CLEARANCE_TOLERANCE = 0.005
 ProgressFn = Callable[[str, dict], None]
 
 
-class PlannerConfigError(ValueError):
-    """A planner configuration with an unknown key or a value of the wrong kind."""
-
-
 # ------------------------------------------------------------------------------------------------
 # configuration
 # ------------------------------------------------------------------------------------------------
-def _options(cls, data: Mapping[str, Any] | None, name: str, nested: Mapping[str, type] | None = None):
-    """A frozen options dataclass from a YAML mapping: unknown keys rejected, lists made tuples."""
-    if data is None:
-        return cls()
-    if not isinstance(data, Mapping):
-        raise PlannerConfigError(f"{name} must be a mapping, got {type(data).__name__}")
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise PlannerConfigError(f"unknown {name} keys {unknown}; known: {sorted(known)}")
-    values = {}
-    for key, value in data.items():
-        if nested and key in nested:
-            value = _options(nested[key], value, f"{name}.{key}")
-        elif isinstance(value, list):
-            value = tuple(value)
-        values[key] = value
-    try:
-        return cls(**values)
-    except (TypeError, ValueError) as error:
-        raise PlannerConfigError(f"{name}: {error}") from None
-
-
-def _plain(options) -> dict[str, Any]:
-    """An options dataclass as plain YAML/JSON values (tuples as lists)."""
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(options).items()}
-
-
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """Planner settings (YAML: ``PlannerConfig.from_dict(yaml.safe_load(text))`` or ``load(path)``).
@@ -123,50 +92,25 @@ class PlannerConfig:
     search: SearchConfig = SearchConfig()
     ddp: DDPOptions = DDPOptions()
     admm: ADMMOptions = ADMMOptions()
-    push_admm_iterations: int = 1000
+    push_admm_iterations: int = setting("at_least_one", default=1000)
     refine: bool = True
     query: str | None = None
-    dt: float | None = None
-    knots_per_segment: int | None = None
+    dt: float | None = setting("positive", default=None)
+    knots_per_segment: int | None = setting("at_least_one", default=None)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.refine, bool):
-            raise PlannerConfigError(f"refine must be true or false, got {self.refine!r}")
-        if self.dt is not None and not (isinstance(self.dt, (int, float)) and self.dt > 0):
-            raise PlannerConfigError(f"dt must be a positive number or null, got {self.dt!r}")
-        if isinstance(self.push_admm_iterations, bool) or not (isinstance(self.push_admm_iterations, int)
-                                                                 and self.push_admm_iterations >= 1):
-            raise PlannerConfigError(f"push_admm_iterations must be a positive integer, got {self.push_admm_iterations!r}")
-        if self.knots_per_segment is not None and not (isinstance(self.knots_per_segment, int) and self.knots_per_segment >= 1):
-            raise PlannerConfigError(f"knots_per_segment must be a positive integer or null, got {self.knots_per_segment!r}")
+        validate(self)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any] | None) -> "PlannerConfig":
-        data = dict(data or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise PlannerConfigError(f"unknown planner config keys {unknown}; known: {sorted(known)}")
-        try:
-            search = SearchConfig.from_dict(data.pop("search", None) or {})
-        except (TypeError, ValueError) as error:
-            raise PlannerConfigError(f"search: {error}") from None
-        ddp = _options(DDPOptions, data.pop("ddp", None), "ddp")
-        admm = _options(ADMMOptions, data.pop("admm", None), "admm", {"ddp": DDPOptions, "stage1": DDPOptions})
-        return cls(search=search, ddp=ddp, admm=admm, **data)
+    def from_dict(cls, data: Mapping[str, Any] | None, source: str | None = None) -> "PlannerConfig":
+        return load(cls, data, source)
 
     @classmethod
     def load(cls, path: str | Path) -> "PlannerConfig":
-        import yaml
-
-        return cls.from_dict(yaml.safe_load(Path(path).read_text()))
+        return load(cls, Path(path))
 
     def to_dict(self) -> dict[str, Any]:
-        admm = _plain(self.admm)
-        admm["ddp"], admm["stage1"] = _plain(self.admm.ddp), _plain(self.admm.stage1)
-        return {"search": self.search.to_dict(), "ddp": _plain(self.ddp), "admm": admm,
-                "push_admm_iterations": self.push_admm_iterations, "refine": self.refine,
-                "query": self.query, "dt": self.dt, "knots_per_segment": self.knots_per_segment}
+        return to_mapping(self)
 
 
 def resolve_to_modes(robot: RobotModel, stage: int = 1) -> dict[str, str]:

@@ -46,13 +46,15 @@ import subprocess
 import time
 import warnings
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Literal
 
 import numpy as np
 import pandas as pd
 import torch
 
 from . import playback
+from .config import setting, validate
+from .errors import SydeboError
 from .spatial import matrix_to_quaternion
 from .trajectory import N_JOINTS, RunData, Segment, as_rundata
 
@@ -74,7 +76,7 @@ VELOCITY_COLUMNS = tuple(f"qd{i + 1}" for i in range(N_JOINTS))
 TORQUE_COLUMNS = tuple(f"tau{i + 1}" for i in range(N_JOINTS))
 
 
-class RunRecordError(ValueError):
+class RunRecordError(SydeboError):
     """A run folder that is missing files, is not a sydebo run, or was written by another version."""
 
 
@@ -220,11 +222,14 @@ class RecordConfig:
     longest time (s) buffered messages wait before being flushed to disk; ``fsync`` also forces them
     to the disk (not just the OS); ``compression``: ``"zstd"``, ``"lz4"`` or ``"none"``."""
 
-    chunk_size: int = 1 << 20
-    flush_interval: float = 1.0
+    chunk_size: int = setting("positive", default=1 << 20)
+    flush_interval: float = setting("non_negative", default=1.0)
     fsync: bool = True
-    compression: str = "zstd"
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
     replay_html: bool = True
+
+    def __post_init__(self):
+        validate(self)
 
 
 class RunWriter:
@@ -253,8 +258,6 @@ class RunWriter:
         for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV, TRACKING_JSON):
             (self.directory / name).unlink(missing_ok=True)
         compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if record_config.compression not in compression:
-            raise ValueError(f"compression must be one of {sorted(compression)}, got {record_config.compression!r}")
         self._file = open(self.directory / MCAP_FILE, "wb")
         self._writer = Writer(self._file, chunk_size=record_config.chunk_size,
                               compression=compression[record_config.compression])

@@ -27,6 +27,7 @@ import torch
 import yaml
 
 from .datafiles import DATA_DIR, resolve
+from .errors import SydeboError
 from .spatial import rpy_to_matrix, skew
 
 ROBOTS_DIR = DATA_DIR / "robots"
@@ -34,7 +35,7 @@ STANDARD_GRAVITY = 9.81  # m/s^2, the magnitude every model of this package uses
 GRAVITY = (0.0, 0.0, -STANDARD_GRAVITY)
 
 
-class RobotModelError(ValueError):
+class RobotModelError(SydeboError):
     """A robot description (URDF or limits YAML) is missing, malformed or unsupported."""
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from .datafiles import DATA_DIR, resolve
+from .errors import SydeboError
 
 SCENES_DIR = DATA_DIR / "scenes"
 
@@ -44,7 +45,7 @@ Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 
 
-class SceneError(ValueError):
+class SceneError(SydeboError):
     """A scene that is inconsistent: unknown colour, overlapping boxes, a box in mid-air, ..."""
 
 

@@ -29,15 +29,18 @@ import heapq
 import itertools
 import math
 import time
+import typing
 from collections import Counter
 from enum import StrEnum
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Literal, Mapping, Sequence
 
 from pyperplan.task import Operator, Task
 
+from sydebo.config import load, setting, to_mapping, validate
 from sydebo.symbolic.causal_graph import Pruning, causal_graph, decompose
 
-ORDERS = ("paper", "original")
+Order = Literal["paper", "original"]
+ORDERS = typing.get_args(Order)
 
 
 class SearchStatus(StrEnum):
@@ -66,50 +69,26 @@ class SearchConfig:
     the first accepted one; the others keep their stage-1 results).
     """
 
-    lookahead_depth: int = 15
-    order: str = "paper"
-    node_budget: int | None = 20_000
-    time_budget: float | None = 3600.0
-    alpha: float = 1.5
-    object_base_cost: float = 10.0
-    object_costs: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    action_costs: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    n_solutions: int = 1
+    lookahead_depth: int = setting("non_negative", default=15)
+    order: Order = "paper"
+    node_budget: int | None = setting("positive", default=20_000)
+    time_budget: float | None = setting("positive", default=3600.0)
+    alpha: float = setting("positive", default=1.5)
+    object_base_cost: float = setting("non_negative", default=10.0)
+    object_costs: Mapping[str, float] = setting("non_negative_values", default_factory=dict)
+    action_costs: Mapping[str, float] = setting("non_negative_values", default_factory=dict)
+    n_solutions: int = setting("at_least_one", default=1)
     refine_all: bool = True
 
     def __post_init__(self) -> None:
-        if self.order not in ORDERS:
-            raise ValueError(f"order: {self.order!r}, expected one of {ORDERS}")
-        if self.lookahead_depth < 0:
-            raise ValueError(f"lookahead_depth: {self.lookahead_depth}, expected >= 0")
-        if self.n_solutions < 1:
-            raise ValueError(f"n_solutions: {self.n_solutions}, expected >= 1")
-        for name in ("node_budget", "time_budget"):
-            value = getattr(self, name)
-            if value is not None and value <= 0:
-                raise ValueError(f"{name}: {value}, expected > 0 or None")
-        if self.alpha <= 0:
-            raise ValueError(f"alpha: {self.alpha}, expected > 0")
-        costs = {"object_base_cost": self.object_base_cost}
-        costs.update({f"object_costs[{k}]": v for k, v in self.object_costs.items()})
-        costs.update({f"action_costs[{k}]": v for k, v in self.action_costs.items()})
-        for name, value in costs.items():
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: {value}, expected a finite cost >= 0")
+        validate(self)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "SearchConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown search config keys {unknown}; known: {sorted(known)}")
-        return cls(**data)
+    def from_dict(cls, data: Mapping[str, Any], source: str | None = None) -> "SearchConfig":
+        return load(cls, data, source)
 
     def to_dict(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
-        data["object_costs"] = dict(self.object_costs)
-        data["action_costs"] = dict(self.action_costs)
-        return data
+        return to_mapping(self)
 
     def object_cost(self, name: str) -> float:
         return self.object_costs.get(name, self.object_base_cost)

@@ -33,9 +33,10 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
 import pandas as pd
-import yaml
 
-from sydebo.planner import PlannerConfig, PlannerConfigError
+from sydebo.config import load, read_yaml, setting
+from sydebo.errors import ConfigError, SydeboError
+from sydebo.planner import PlannerConfig
 from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_conveyor_scene, load_scene
 
 GENERATORS = {"generated_clutter": generate_clutter_scene, "generated_conveyor": generate_conveyor_scene}
@@ -51,11 +52,10 @@ TABLE_FILE, TABLE_CSV = "table.parquet", "table.csv"
 STAT_KEYS = ("nodes_expanded", "nodes_generated", "edges_pruned", "to_calls", "stage1_ddp_calls", "stage1_problems",
              "stage2_admm_calls", "refinement_calls", "searches")
 TIMING_PHASES = ("query", "stage1_ddp", "stage2_admm", "lookahead", "search", "total")
-_TOP_KEYS = {"name", "scenario", "planner", "planner_overrides", "out", "grids", *AXES}
 
 
-class SweepError(ValueError):
-    """A sweep configuration that cannot be run (unknown key, bad value, missing file, backend)."""
+class SweepError(SydeboError):
+    """A sweep that cannot be run (an unknown or missing backend, a bad worker count)."""
 
 
 # ------------------------------------------------------------------------------------------------
@@ -115,6 +115,34 @@ class Point:
 
 
 @dataclasses.dataclass(frozen=True)
+class GridSpec:
+    """One entry of a sweep's ``grids`` as written: each axis one value or a list of values; an axis left
+    out takes the sweep's top-level value, else its default (group_size 1, decompose true, seed 0,
+    scene_seed 0; objects has none)."""
+
+    objects: int | tuple[int, ...] | None = None
+    group_size: int | tuple[int, ...] | None = None
+    decompose: bool | tuple[bool, ...] | None = None
+    seed: int | tuple[int, ...] | None = None
+    scene_seed: int | tuple[int, ...] | None = None
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SweepSpec(GridSpec):
+    """A sweep's YAML as written (docs/sweeps.md), resolved into a `SweepConfig` by ``from_dict``: its
+    ``name``, ``scenario``, output folder ``out``, ``planner`` (a planner config file relative to the
+    sweep's, or a mapping; default the planner's defaults) with ``planner_overrides``, the ``grids`` and
+    top-level axis values shared by them."""
+
+    name: str = setting("not_empty")
+    scenario: str = setting("not_empty")
+    out: str = setting("not_empty")
+    planner: str | Mapping[str, Any] | None = None
+    planner_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    grids: tuple[GridSpec, ...] = setting("not_empty", default=(GridSpec(),))
+
+
+@dataclasses.dataclass(frozen=True)
 class SweepConfig:
     """A sweep (YAML, docs/sweeps.md): ``scenario`` (``generated_clutter``, ``generated_conveyor``,
     ``clutter``, ``conveyor`` or a scene YAML path), its ``grids``, the resolved ``planner`` settings,
@@ -130,46 +158,27 @@ class SweepConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path = ".", source: Path | None = None) -> "SweepConfig":
-        """A sweep from its YAML mapping; relative ``planner`` and scene paths are read from ``base_dir``
-        (the config file's folder), ``out`` from the working directory."""
-        where = f"{source}: " if source else ""
-        if not isinstance(data, Mapping):
-            raise SweepError(f"{where}a sweep config must be a mapping, got {type(data).__name__}")
-        unknown = sorted(set(data) - _TOP_KEYS)
-        if unknown:
-            raise SweepError(f"{where}unknown sweep config keys {unknown}; known: {sorted(_TOP_KEYS)}")
-        for key in ("name", "scenario", "out"):
-            if not isinstance(data.get(key), str) or not data[key]:
-                raise SweepError(f"{where}'{key}' is required and must be a non-empty string, got {data.get(key)!r}")
+        """A sweep from its YAML mapping (`SweepSpec`); relative ``planner`` and scene paths are read from
+        ``base_dir`` (the config file's folder), ``out`` from the working directory."""
+        spec = load(SweepSpec, data, None if source is None else str(source))
         base_dir = Path(base_dir)
-        scenario, scene_file = data["scenario"], None
-        if scenario in BUILT_IN_SCENES:
-            scene_file = SCENES_DIR / f"{scenario}.yaml"
-        elif scenario not in GENERATORS:
-            scene_file = base_dir / scenario
+        scene_file = None
+        if spec.scenario in BUILT_IN_SCENES:
+            scene_file = SCENES_DIR / f"{spec.scenario}.yaml"
+        elif spec.scenario not in GENERATORS:
+            scene_file = base_dir / spec.scenario
             if not scene_file.is_file():
-                raise SweepError(f"{where}scenario {scenario!r} is not one of {sorted(GENERATORS) + list(BUILT_IN_SCENES)} "
-                                 f"and not a scene file ({scene_file} does not exist)")
-        planner = _planner_config(data.get("planner"), data.get("planner_overrides"), base_dir, where)
-        defaults = {axis: data[axis] for axis in AXES if axis in data}
-        grids_data = data.get("grids", [{}])
-        if not isinstance(grids_data, list) or not grids_data:
-            raise SweepError(f"{where}'grids' must be a non-empty list of axis mappings, got {grids_data!r}")
-        grids = tuple(_grid({**defaults, **_mapping(g, f"{where}grids[{i}]")}, scene_file is None, f"{where}grids[{i}]")
-                      for i, g in enumerate(grids_data))
-        return cls(name=data["name"], scenario=scenario, grids=grids, planner=planner, out=Path(data["out"]),
+                raise _spec_error(source, data, "scenario", f"one of {sorted(GENERATORS) + list(BUILT_IN_SCENES)} "
+                                  f"or a scene file ({scene_file} does not exist)", spec.scenario)
+        planner = _planner_config(spec, base_dir, source, data)
+        grids = tuple(_grid(spec, grid, scene_file is None, f"grids[{i}]", source, data) for i, grid in enumerate(spec.grids))
+        return cls(name=spec.name, scenario=spec.scenario, grids=grids, planner=planner, out=Path(spec.out),
                    scene_file=scene_file, source=source)
 
     @classmethod
     def load(cls, path: str | Path) -> "SweepConfig":
         path = Path(path)
-        if not path.is_file():
-            raise SweepError(f"sweep config {path} does not exist")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as error:
-            raise SweepError(f"{path}: not valid YAML: {error}") from None
-        return cls.from_dict(data, base_dir=path.parent, source=path)
+        return cls.from_dict(read_yaml(path), base_dir=path.parent, source=path)
 
     def points(self) -> list[Point]:
         """Every point of every grid, in grid and axis order, each once."""
@@ -185,10 +194,9 @@ class SweepConfig:
         return list(points.values())
 
 
-def _mapping(value: Any, where: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise SweepError(f"{where} must be a mapping, got {value!r}")
-    return value
+def _spec_error(source, data, key: str, expected: str, got) -> ConfigError:
+    line = getattr(data, "lines", {}).get(key.split(".")[0].split("[")[0])
+    return ConfigError(source=None if source is None else str(source), line=line, key=key, expected=expected, got=got)
 
 
 def _merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
@@ -199,53 +207,50 @@ def _merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, A
     return merged
 
 
-def _planner_config(planner: Any, overrides: Any, base_dir: Path, where: str) -> PlannerConfig:
-    if planner is None:
-        settings: Mapping[str, Any] = {}
-    elif isinstance(planner, str):
-        path = base_dir / planner
+def _planner_config(spec: "SweepSpec", base_dir: Path, source, data) -> PlannerConfig:
+    """The sweep's planner settings: its ``planner`` (a config file relative to the sweep's, or a mapping)
+    with ``planner_overrides`` merged in."""
+    settings: Mapping[str, Any] = {}
+    if isinstance(spec.planner, str):
+        path = base_dir / spec.planner
         if not path.is_file():
-            raise SweepError(f"{where}planner config {path} does not exist")
-        settings = yaml.safe_load(path.read_text()) or {}
-    else:
-        settings = _mapping(planner, f"{where}'planner' (a planner config path or mapping)")
-    settings = _merge(settings, _mapping(overrides or {}, f"{where}'planner_overrides'"))
+            raise _spec_error(source, data, "planner", "a planner config file", f"{path} (does not exist)")
+        settings = read_yaml(path) or {}
+    elif spec.planner is not None:
+        settings = spec.planner
     try:
-        return PlannerConfig.from_dict(settings)
-    except PlannerConfigError as error:
-        raise SweepError(f"{where}planner settings: {error}") from None
+        return load(PlannerConfig, _merge(settings, spec.planner_overrides))
+    except ConfigError as error:  # named as the sweep's planner settings, with the overrides merged in
+        raise error.located(None if source is None else str(source), key_prefix="planner") from None
 
 
-def _axis(values: Any, kind: type, name: str, where: str) -> tuple:
-    values = tuple(values) if isinstance(values, list) else (values,)
+def _axis(values, default, name: str, key: str, source, data) -> tuple:
+    """An axis as a tuple: the grid's values, else the sweep's, else ``default`` (one value or a list each)."""
+    values = default if values is None else values
+    values = values if isinstance(values, tuple) else (values,)
     if not values:
-        raise SweepError(f"{where}: axis '{name}' is empty")
-    for value in values:
-        ok = isinstance(value, bool) if kind is bool else isinstance(value, int) and not isinstance(value, bool)
-        if not ok or (kind is int and name in ("objects", "group_size") and value < 1):
-            expected = "true/false" if kind is bool else ("positive integers" if name in ("objects", "group_size") else "integers")
-            raise SweepError(f"{where}: axis '{name}' must hold {expected}, got {value!r}")
+        raise _spec_error(source, data, key, f"at least one value of '{name}'", [])
+    if name in ("objects", "group_size") and any(v < 1 for v in values):
+        raise _spec_error(source, data, key, f"positive integers for '{name}'", list(values))
     return values
 
 
-def _grid(data: Mapping[str, Any], generated: bool, where: str) -> Grid:
-    unknown = sorted(set(data) - set(AXES))
-    if unknown:
-        raise SweepError(f"{where}: unknown axes {unknown}; known: {list(AXES)}")
+def _grid(spec: "SweepSpec", grid: "GridSpec", generated: bool, where: str, source, data) -> Grid:
     scene_axes = ("objects", "group_size", "scene_seed")
+    value = {axis: getattr(grid, axis) if getattr(grid, axis) is not None else getattr(spec, axis) for axis in AXES}
     if generated:
-        if "objects" not in data:
-            raise SweepError(f"{where}: a generated scenario needs the axis 'objects' (object counts)")
-        scene_values = {"objects": _axis(data["objects"], int, "objects", where),
-                        "group_size": _axis(data.get("group_size", 1), int, "group_size", where),
-                        "scene_seed": _axis(data.get("scene_seed", 0), int, "scene_seed", where)}
+        if value["objects"] is None:
+            raise _spec_error(source, data, f"{where}.objects", "the object counts of a generated scenario", None)
+        scene_values = {axis: _axis(value[axis], default, axis, f"{where}.{axis}", source, data)
+                        for axis, default in (("objects", None), ("group_size", 1), ("scene_seed", 0))}
     else:
-        given = sorted(set(scene_axes) & set(data))
+        given = sorted(axis for axis in scene_axes if value[axis] is not None)
         if given:
-            raise SweepError(f"{where}: axes {given} only apply to generated scenarios, not a fixed scene")
+            raise _spec_error(source, data, f"{where}.{given[0]}", "no scene axes: they apply to generated scenarios only",
+                              value[given[0]])
         scene_values = {axis: (None,) for axis in scene_axes}
-    return Grid(decompose=_axis(data.get("decompose", True), bool, "decompose", where),
-                seed=_axis(data.get("seed", 0), int, "seed", where), **scene_values)
+    return Grid(decompose=_axis(value["decompose"], True, "decompose", f"{where}.decompose", source, data),
+                seed=_axis(value["seed"], 0, "seed", f"{where}.seed", source, data), **scene_values)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -415,5 +420,5 @@ def collect(config: SweepConfig, out: str | Path | None = None) -> pd.DataFrame:
     return table
 
 
-__all__ = ["AXES", "BACKENDS", "Grid", "Point", "SweepConfig", "SweepError", "collect", "pending_points",
+__all__ = ["AXES", "BACKENDS", "Grid", "GridSpec", "Point", "SweepConfig", "SweepError", "SweepSpec", "collect", "pending_points",
            "read_result", "run_dir", "run_point", "run_sweep"]

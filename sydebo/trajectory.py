@@ -35,11 +35,13 @@ from typing import Any
 
 import numpy as np
 
+from .errors import SydeboError
+
 N_JOINTS = 7
 POSE_SIZE = 7  # xyz + quaternion (w, x, y, z)
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(SydeboError):
     """A segment or run whose arrays have the wrong shape, are not finite, or go back in time."""
 
 

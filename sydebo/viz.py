@@ -35,6 +35,8 @@ from typing import Any
 import numpy as np
 
 from . import playback
+from .config import setting, validate
+from .errors import SydeboError
 from .robot import RobotModel, load_robot, urdf_shapes
 from .spatial import yaw_pose
 from .trajectory import as_rundata
@@ -46,7 +48,7 @@ BOX_COLOURS = {"red": 0xd62020, "black": 0x1a1a1a}
 DEFAULT_LINK_COLOUR = 0x888888  # a URDF visual without a material
 
 
-class VizError(ValueError):
+class VizError(SydeboError):
     """Bad input to the viewer (no scene, an unknown box, a run without segments...)."""
 
 
@@ -55,10 +57,13 @@ class ReplayConfig:
     """``fps``: animation frames per second of plan time; ``throw_speed``: a box released faster
     than this (m/s) flies; ``belt_stripe_spacing`` (m) of the belt's moving marks."""
 
-    fps: float = playback.DEFAULT_FPS
-    throw_speed: float = playback.THROW_SPEED
-    belt_stripe_spacing: float = 0.25
+    fps: float = setting("positive", default=playback.DEFAULT_FPS)
+    throw_speed: float = setting("non_negative", default=playback.THROW_SPEED)
+    belt_stripe_spacing: float = setting("positive", default=0.25)
     play: bool = True
+
+    def __post_init__(self):
+        validate(self)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from sydebo.dynamics import rk4_step
-from sydebo.planner import Plan, PlannerConfig, PlannerConfigError, plan, resolve_to_modes
+from sydebo.errors import ConfigError
+from sydebo.planner import Plan, PlannerConfig, plan, resolve_to_modes
 from sydebo.query.geometry import base_pose
 from sydebo.scenes import generate_clutter_scene, generate_conveyor_scene, load_scene, scene_from_dict
 from sydebo.search import SearchConfig
@@ -274,12 +275,14 @@ def test_config_from_yaml_mapping():
     assert config.search.node_budget == 10 and config.ddp.max_iterations == 5
     assert config.admm.eps_abs == 1e-5 and config.admm.ddp.max_iterations == 2
     assert PlannerConfig.from_dict(config.to_dict()) == config
-    with pytest.raises(PlannerConfigError, match="unknown planner config keys"):
+    with pytest.raises(ConfigError, match=r"dtt: unknown key \['dtt'\]"):
         PlannerConfig.from_dict({"dtt": 0.05})
-    with pytest.raises(PlannerConfigError, match="ddp"):
+    with pytest.raises(ConfigError, match=r"ddp.iterations: unknown key"):
         PlannerConfig.from_dict({"ddp": {"iterations": 3}})
-    with pytest.raises(PlannerConfigError, match="dt"):
+    with pytest.raises(ConfigError, match=r"dt: expected > 0, got -1.0"):
         PlannerConfig(dt=-1.0)
+    with pytest.raises(ConfigError, match=r"admm.max_iterations: expected >= 1, got 0"):
+        PlannerConfig.from_dict({"admm": {"max_iterations": 0}})
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ import torch
 pytest.importorskip("mujoco")
 
 from sydebo import records, sim  # noqa: E402
+from sydebo.errors import ConfigError  # noqa: E402
 from sydebo.dynamics import forward_dynamics, rk4_step, rnea  # noqa: E402
 from sydebo.kinematics import frame_jacobian, frame_pose  # noqa: E402
 from sydebo.scenes import load_scene, scene_from_dict  # noqa: E402
@@ -197,9 +198,9 @@ def test_controller_model_carries_the_payload(robot):
 def test_bad_input(smooth_run):
     with pytest.raises(sim.SimError, match="no segments"):
         sim.track(RunData([]))
-    with pytest.raises(sim.SimError, match="joint_damping"):
+    with pytest.raises(ConfigError, match="joint_damping: expected one of \\['zero', 'urdf'\\], got 'some'"):
         sim.SimConfig(joint_damping="some")
-    with pytest.raises(sim.SimError, match="integrator"):
+    with pytest.raises(ConfigError, match="integrator"):
         sim.SimConfig(integrator="leapfrog")
     seg = smooth_run.segments[0]
     ghost = Segment(seg.action, seg.t, seg.q, seg.qd, seg.tau, held_object="box_99")

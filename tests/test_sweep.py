@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from sydebo.planner import Plan
+from sydebo.errors import ConfigError
 from sydebo.sweep import RESULT_FILE, SweepConfig, SweepError, read_result, run_dir, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,31 +122,31 @@ BASE = {"name": "bad", "scenario": "generated_clutter", "out": "unused", "object
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"objcts": [1]}, r"unknown sweep config keys \['objcts'\]"),
-    ({"scenario": "kitchen"}, r"scenario 'kitchen' is not one of .* and not a scene file"),
-    ({"objects": None}, r"grids\[0\]: a generated scenario needs the axis 'objects'"),
-    ({"objects": [1, None]}, r"axis 'objects' must hold positive integers, got None"),
-    ({"objects": [0, 2]}, r"axis 'objects' must hold positive integers, got 0"),
-    ({"decompose": ["yes"]}, r"axis 'decompose' must hold true/false, got 'yes'"),
-    ({"grids": [{"seeds": [1]}]}, r"grids\[0\]: unknown axes \['seeds'\]"),
-    ({"grids": []}, r"'grids' must be a non-empty list"),
-    ({"name": None}, r"'name' is required"),
-    ({"planner": "missing.yaml"}, r"planner config .*missing.yaml does not exist"),
-    ({"planner_overrides": {"dtt": 0.1}}, r"planner settings: unknown planner config keys \['dtt'\]"),
-    ({"planner_overrides": {"dt": -1}}, r"planner settings: dt must be a positive number"),
-    ({"scenario": "clutter"}, r"axes \['objects'\] only apply to generated scenarios"),
+    ({"objcts": [1]}, r"objcts: unknown key \['objcts'\]"),
+    ({"scenario": "kitchen"}, r"scenario: expected one of .* or a scene file .*kitchen does not exist"),
+    ({"objects": None}, r"grids\[0\].objects: expected the object counts of a generated scenario"),
+    ({"objects": [1, None]}, r"objects\[1\]: expected an integer, got None"),
+    ({"objects": [0, 2]}, r"grids\[0\].objects: expected positive integers for 'objects', got \[0, 2\]"),
+    ({"decompose": ["yes"]}, r"decompose\[0\]: expected true or false, got 'yes'"),
+    ({"grids": [{"seeds": [1]}]}, r"grids\[0\].seeds: unknown key \['seeds'\]"),
+    ({"grids": []}, r"grids: expected not empty"),
+    ({"name": None}, r"name: missing \(required\)"),
+    ({"planner": "missing.yaml"}, r"planner: expected a planner config file, got '.*missing.yaml \(does not exist\)'"),
+    ({"planner_overrides": {"dtt": 0.1}}, r"planner.dtt: unknown key \['dtt'\]"),
+    ({"planner_overrides": {"dt": -1}}, r"planner.dt: expected > 0, got -1"),
+    ({"scenario": "clutter"}, r"grids\[0\].objects: expected no scene axes"),
 ])
 def test_bad_configs_are_clear(change, message):
     data = {k: v for k, v in {**BASE, **change}.items() if v is not None}  # None: the key left out
-    with pytest.raises(SweepError, match=message):
+    with pytest.raises(ConfigError, match=message):
         SweepConfig.from_dict(data, base_dir=CONFIGS)
 
 
 def test_missing_and_broken_files(tmp_path):
-    with pytest.raises(SweepError, match="does not exist"):
+    with pytest.raises(ConfigError, match="none.yaml: file not found"):
         SweepConfig.load(tmp_path / "none.yaml")
     (tmp_path / "broken.yaml").write_text("name: [unclosed\n")
-    with pytest.raises(SweepError, match="not valid YAML"):
+    with pytest.raises(ConfigError, match="broken.yaml, line 2: not valid YAML"):
         SweepConfig.load(tmp_path / "broken.yaml")
     bad = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path / "broken.yaml")], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)

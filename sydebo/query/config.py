@@ -9,65 +9,18 @@ clutter) may be left out; an action that needs a missing section is pruned with 
 from __future__ import annotations
 
 import dataclasses
-import math
-import types
-import typing
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
+from ..config import load, setting
 from ..datafiles import DATA_DIR, resolve
+from ..errors import ConfigError
 
 QUERY_DIR = DATA_DIR / "query"
 
 
-class QueryConfigError(ValueError):
+class QueryConfigError(ConfigError):
     """A query configuration that is missing a key, has an unknown key or an out-of-range value."""
-
-
-def _positive(value: float) -> bool:
-    return value > 0
-
-
-def _non_negative(value: float) -> bool:
-    return value >= 0
-
-
-def _at_least_one(value: float) -> bool:
-    return value >= 1
-
-
-def _fraction(value: float) -> bool:
-    return 0 <= value <= 1
-
-
-def _positive_list(value: tuple[float, ...]) -> bool:
-    return len(value) > 0 and all(v > 0 for v in value)
-
-
-def _interval(value: tuple[float, ...]) -> bool:
-    return len(value) == 2 and 0 <= value[0] < value[1]
-
-
-def _quarter_turn(value: float) -> bool:
-    return -math.pi / 2 <= value <= math.pi / 2
-
-
-# Field name -> predicate its value must satisfy (checked by `_build`); a field without a check is free.
-_CHECKS: dict[str, tuple[typing.Callable[[Any], bool], str]] = {
-    "positive": (_positive, "must be > 0"),
-    "non_negative": (_non_negative, "must be >= 0"),
-    "at_least_one": (_at_least_one, "must be >= 1"),
-    "fraction": (_fraction, "must lie in [0, 1]"),
-    "durations": (_positive_list, "must be a non-empty list of positive durations"),
-    "angle": (_quarter_turn, "must lie in [-pi/2, pi/2]"),
-    "interval": (_interval, "must be [low, high] with 0 <= low < high"),
-}
-
-
-def _field(check: str | None = None, **kwargs):
-    return dataclasses.field(metadata={"check": check} if check else {}, **kwargs)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,8 +32,8 @@ class TimingConfig:
     stretched to at least this times its slowest joint's |Δq| / q̇_max (1: exactly at the velocity limit,
     which leaves no time to accelerate)."""
 
-    dt: float = _field("positive")
-    velocity_margin: float = _field("at_least_one")
+    dt: float = setting("positive")
+    velocity_margin: float = setting("at_least_one")
     knots_per_segment: int | None = None
 
 
@@ -88,10 +41,10 @@ class TimingConfig:
 class GripperConfig:
     """WSG-50 commands: finger opening (m) when open, closed on a box, and while pushing; force (N)."""
 
-    open_width: float = _field("positive")
-    closed_width: float = _field("non_negative")
-    push_width: float = _field("non_negative")
-    force: float = _field("positive")
+    open_width: float = setting("positive")
+    closed_width: float = setting("non_negative")
+    push_width: float = setting("non_negative")
+    force: float = setting("positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,12 +53,12 @@ class IKConfig:
     ``joint_margin``."""
 
     frame: str
-    position_tolerance: float = _field("positive")
-    rotation_tolerance: float = _field("positive")
-    n_seeds: int = _field("positive")
-    max_iterations: int = _field("positive")
+    position_tolerance: float = setting("positive")
+    rotation_tolerance: float = setting("positive")
+    n_seeds: int = setting("positive")
+    max_iterations: int = setting("positive")
     seed: int = 0
-    joint_margin: float = _field("non_negative", default=0.0)  # rad inside the planning joint box
+    joint_margin: float = setting("non_negative", default=0.0)  # rad inside the planning joint box
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,8 +66,8 @@ class LiftConfig:
     """Straight up (world z) by ``height`` in ``duration``: prepended to a motion that starts at a contact
     (after a grasp, a placement or a push) so that the gripper leaves the object vertically."""
 
-    height: float = _field("positive")
-    duration: float = _field("positive")
+    height: float = setting("positive")
+    duration: float = setting("positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +76,7 @@ class BeltConfig:
     robot base axis (horizontally); if the approach would end before that, the robot waits (after its
     lift) so that it ends then. Without this section the approach always starts at once."""
 
-    pick_reach: float = _field("positive")
+    pick_reach: float = setting("positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,10 +86,10 @@ class GraspConfig:
     ``durations``: [to the pre-grasp, pre-grasp to grasp]; ``close_duration``: the grasp action itself
     (arm still, fingers closing)."""
 
-    depth: float = _field("non_negative")
-    approach: float = _field("positive")
-    durations: tuple[float, ...] = _field("durations")
-    close_duration: float = _field("positive")
+    depth: float = setting("non_negative")
+    approach: float = setting("positive")
+    durations: tuple[float, ...] = setting("durations")
+    close_duration: float = setting("positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,14 +102,14 @@ class TableConfig:
     near). The box is let go with its bottom ``clearance`` above the top, after a pre-place ``approach``
     straight above."""
 
-    approach: float = _field("positive")
-    clearance: float = _field("non_negative")
-    durations: tuple[float, ...] = _field("durations")
-    release_duration: float = _field("positive")
-    slot_pitch: float = _field("positive")
-    slot_edge_margin: float = _field("non_negative")
-    slot_reach_top: tuple[float, ...] = _field("interval")
-    slot_reach_side: tuple[float, ...] = _field("interval")
+    approach: float = setting("positive")
+    clearance: float = setting("non_negative")
+    durations: tuple[float, ...] = setting("durations")
+    release_duration: float = setting("positive")
+    slot_pitch: float = setting("positive")
+    slot_edge_margin: float = setting("non_negative")
+    slot_reach_top: tuple[float, ...] = setting("interval")
+    slot_reach_side: tuple[float, ...] = setting("interval")
 
     @property
     def slot_reach(self) -> tuple[float, float]:
@@ -175,13 +128,13 @@ class BinConfig:
     releases ``release_height`` above the rim with the gripper pointing away from the base, pitched down by
     ``tilt``, after a pre-release ``approach`` straight above with the gripper level."""
 
-    approach: float = _field("positive")
-    release_height: float = _field("non_negative")
-    tilt: float = _field("angle")
-    wall_margin: float = _field("non_negative")
-    surface_clearance: float = _field("non_negative")
-    durations: tuple[float, ...] = _field("durations")
-    release_duration: float = _field("positive")
+    approach: float = setting("positive")
+    release_height: float = setting("non_negative")
+    tilt: float = setting("angle")
+    wall_margin: float = setting("non_negative")
+    surface_clearance: float = setting("non_negative")
+    durations: tuple[float, ...] = setting("durations")
+    release_duration: float = setting("positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,11 +146,11 @@ class PushConfig:
     ``approach`` above the stroke start, lowers to it (``durations``) and waits there for the box; push is
     one stroke of ``stroke_duration``."""
 
-    approach: float = _field("positive")
-    standoff: float = _field("non_negative")
-    contact_height: float = _field("fraction")
-    durations: tuple[float, ...] = _field("durations")
-    stroke_duration: float = _field("positive")
+    approach: float = setting("positive")
+    standoff: float = setting("non_negative")
+    contact_height: float = setting("fraction")
+    durations: tuple[float, ...] = setting("durations")
+    stroke_duration: float = setting("positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,9 +159,9 @@ class ThrowPoseConfig:
     the base axis, ``height`` above the base, gripper approach axis ``elevation`` above the horizontal
     (pointing toward the bin; negative points down)."""
 
-    radius: float = _field("non_negative")
+    radius: float = setting("non_negative")
     height: float
-    elevation: float = _field("angle")
+    elevation: float = setting("angle")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,9 +178,9 @@ class ThrowConfig:
     fails is pruned). The contact-modes optimiser refines the release state; this is its starting point."""
 
     release: ThrowPoseConfig
-    launch_angle: float = _field("angle")
-    durations: tuple[float, ...] = _field("durations")
-    max_speed_ratio: float = _field("fraction", default=0.95)
+    launch_angle: float = setting("angle")
+    durations: tuple[float, ...] = setting("durations")
+    max_speed_ratio: float = setting("fraction", default=0.95)
     release_seed: tuple[float, ...] | None = None  # IK seed of the release: the arm's branch sets the speed ratio
 
 
@@ -242,9 +195,9 @@ class TransitConfig:
     clearance check (``ClearanceConfig``). A transit IK cannot reach is dropped (the direct move stays,
     subject to the clearance check)."""
 
-    rise: float = _field("positive")
-    min_turn: float = _field("non_negative")
-    descent_duration: float = _field("positive")
+    rise: float = setting("positive")
+    min_turn: float = setting("non_negative")
+    descent_duration: float = setting("positive")
     min_distance: float | None = None
 
 
@@ -258,16 +211,16 @@ class ClearanceConfig:
     bin's rim and any other box's top that it is over. A move that fails is given a transit, and pruned
     (naming the obstacle and the clearance) if it still fails (a throw's pieces get no transit: pruned)."""
 
-    margin: float = _field("non_negative")
-    samples: int = _field("positive")
+    margin: float = setting("non_negative")
+    samples: int = setting("positive")
     gripper_min: tuple[float, ...]
     gripper_max: tuple[float, ...]
 
     def __post_init__(self) -> None:
         if len(self.gripper_min) != 3 or len(self.gripper_max) != 3 or any(
                 low >= high for low, high in zip(self.gripper_min, self.gripper_max)):
-            raise QueryConfigError("clearance.gripper_min/gripper_max must be 3 values each, min < max per axis, "
-                                   f"got {list(self.gripper_min)}, {list(self.gripper_max)}")
+            raise QueryConfigError("must be 3 values each, min < max per axis", key="gripper_min/gripper_max",
+                                   got=[list(self.gripper_min), list(self.gripper_max)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -287,90 +240,27 @@ class QueryConfig:
     belt: BeltConfig | None = None
     transit: TransitConfig | None = None
     clearance: ClearanceConfig | None = None
-    gravity: float = _field("positive", default=9.81)
+    gravity: float = setting("positive", default=9.81)
 
     def __post_init__(self) -> None:
         for name, count in _DURATION_COUNTS.items():
             section = getattr(self, name)
             if section is not None and len(section.durations) != count:
-                raise QueryConfigError(f"{name}.durations must list {count} durations, got {list(section.durations)}")
+                raise QueryConfigError(f"must list {count} durations", key=f"{name}.durations", got=list(section.durations))
 
     @staticmethod
     def from_dict(data: Mapping[str, Any], source: str = "query config") -> "QueryConfig":
-        return _build(QueryConfig, data, source)
+        return load(QueryConfig, data, source, error=QueryConfigError)
 
 
 # How many durations each section lists: the motions to a pre-pose and to the pose; the throw's three phases.
 _DURATION_COUNTS = {"top_grasp": 2, "side_grasp": 2, "table": 2, "bin": 2, "push": 2, "throw": 3}
 
 
-def _build(cls, data: Any, where: str):
-    """Construct dataclass ``cls`` from a mapping, recursively, checking keys, types and ranges."""
-    if not isinstance(data, Mapping):
-        raise QueryConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise QueryConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(fields)}")
-    values = {}
-    for name, field in fields.items():
-        path = f"{where}.{name}"
-        if name not in data:
-            required = field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
-            if required and not _is_optional(hints[name]):
-                raise QueryConfigError(f"{path}: missing")
-            continue
-        values[name] = _convert(hints[name], data[name], path)
-        check = field.metadata.get("check")
-        if check and values[name] is not None:
-            predicate, message = _CHECKS[check]
-            if not predicate(values[name]):
-                raise QueryConfigError(f"{path} {message}, got {data[name]!r}")
-    try:
-        return cls(**values)
-    except QueryConfigError as error:
-        raise QueryConfigError(f"{where}: {error}") from None
-
-
-def _is_optional(hint) -> bool:
-    return typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint)
-
-
-def _convert(hint, value: Any, path: str):
-    if _is_optional(hint):
-        if value is None:
-            return None
-        (hint,) = [arg for arg in typing.get_args(hint) if arg is not type(None)]
-    if dataclasses.is_dataclass(hint):
-        return _build(hint, value, path)
-    if typing.get_origin(hint) is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise QueryConfigError(f"{path}: expected a list of numbers, got {value!r}")
-        return tuple(_convert(float, item, f"{path}[{i}]") for i, item in enumerate(value))
-    if hint is str:
-        if not isinstance(value, str):
-            raise QueryConfigError(f"{path}: expected a string, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise QueryConfigError(f"{path}: expected an integer, got {value!r}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise QueryConfigError(f"{path}: expected a finite number, got {value!r}")
-    return float(value)
-
-
 def load_query_config(name_or_path: str | Path) -> QueryConfig:
     """Load ``data/query/<name>.yaml`` (``"clutter"``, ``"conveyor"``) or a YAML file by path."""
     path = resolve(name_or_path, QUERY_DIR, "query config", QueryConfigError)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise QueryConfigError(f"query config not found: {path}") from None
-    except yaml.YAMLError as error:
-        raise QueryConfigError(f"malformed YAML in {path}: {error}") from None
-    return QueryConfig.from_dict(data, source=str(path))
+    return load(QueryConfig, path, error=QueryConfigError)
 
 
 def default_query_config(scenario: str) -> QueryConfig:

@@ -23,10 +23,12 @@ undamped one (tested to 1e-9 rad).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
+from ..config import setting, validate
+from ..errors import SydeboError
 from ..robot import RobotModel, load_robot
 from ..scenes import FALLBACK_BOX_DENSITY, box_body
 from ..spatial import yaw_quaternion
@@ -37,37 +39,30 @@ BELT_MASS = 5.35e10  # kg, the authors' station (notes §4.6)
 HAND = "iiwa_link_7"  # the last link; the gripper is fused into it, held boxes are welded to it
 
 
-class SimError(ValueError):
-    """A plan or configuration the simulator cannot run (no segments, unknown scene, bad option)."""
+class SimError(SydeboError):
+    """A plan the simulator cannot run (no segments, a box the scene lacks, torque limits of the wrong size)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Simulator and controller settings (defaults: the paper's, notes §7.4)."""
 
-    timestep: float = 1e-3  # s: plant and controller rate (1 kHz)
-    kp: float = 100.0
-    kd: float = 20.0
-    joint_damping: str = "zero"  # "zero": plant without the URDF damping; "urdf": kept and compensated
-    torque_limits: Sequence[float] | None = None  # N m per joint; None: the URDF effort limits
-    integrator: str = "euler"  # MuJoCo integrator: "euler", "implicitfast" or "rk4"
-    reference_acceleration: str = "dynamics"  # with feed-forward: "dynamics" (plan torques) or "spline"
+    timestep: float = setting("positive", default=1e-3)  # s: plant and controller rate (1 kHz)
+    kp: float = setting("non_negative", default=100.0)
+    kd: float = setting("non_negative", default=20.0)
+    joint_damping: Literal["zero", "urdf"] = "zero"  # "zero": plant without the URDF damping; "urdf": kept and compensated
+    torque_limits: tuple[float, ...] | None = setting("positive_entries", default=None)  # N m per joint; None: the URDF's
+    integrator: Literal["euler", "implicitfast", "rk4"] = "euler"  # MuJoCo integrator
+    reference_acceleration: Literal["dynamics", "spline"] = "dynamics"  # with feed-forward: plan torques or the spline
     contacts: bool = True
-    joint_tolerance: float = 0.05  # rad: a segment is followed when its joint error stays below ...
-    fingertip_tolerance: float = 0.01  # m: ... and its fingertip error below this, without saturation
-    box_density_fallback: float = FALLBACK_BOX_DENSITY  # kg/m^3 for boxes whose size matches none of the notes' boxes
+    joint_tolerance: float = setting("positive", default=0.05)  # rad: a segment is followed when its joint error stays below ...
+    fingertip_tolerance: float = setting("positive", default=0.01)  # m: ... and its fingertip error below this, unsaturated
+    box_density_fallback: float = setting("positive", default=FALLBACK_BOX_DENSITY)  # kg/m^3, boxes of no known size
     payload_model: bool = True  # the controller's model carries the held box (False: its weight is a disturbance)
-    grasp_tolerance: float = 0.01  # m: a hold welds its box only if the gripper's centre is this close to inside it
+    grasp_tolerance: float = setting("non_negative", default=0.01)  # m: a hold welds its box only this close to inside it
 
     def __post_init__(self):
-        if self.joint_damping not in ("zero", "urdf"):
-            raise SimError(f"joint_damping must be 'zero' or 'urdf', got {self.joint_damping!r}")
-        if self.integrator not in ("euler", "implicitfast", "rk4"):
-            raise SimError(f"integrator must be 'euler', 'implicitfast' or 'rk4', got {self.integrator!r}")
-        if self.reference_acceleration not in ("dynamics", "spline"):
-            raise SimError(f"reference_acceleration must be 'dynamics' or 'spline', got {self.reference_acceleration!r}")
-        if not self.timestep > 0:
-            raise SimError("timestep must be positive")
+        validate(self)
 
 
 @dataclasses.dataclass

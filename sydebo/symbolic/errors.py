@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from ..errors import SydeboError
 
-class SymbolicError(ValueError):
+
+class SymbolicError(SydeboError):
     """Base class of the symbolic layer's errors."""
 
 

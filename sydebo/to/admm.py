@@ -36,6 +36,8 @@ import time
 
 import torch
 
+from ..config import setting, validate
+from ..errors import ConfigError
 from .blocks import ProjectionBlock, default_blocks
 from .costs import Proximal
 from .ddp import DDPOptions, initial_guess, run_ddp, solve_ddp, take_model
@@ -59,22 +61,21 @@ class ADMMOptions:
     segment, where it lowered the velocity and torque penalties).
     """
 
-    max_iterations: int = 200
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
+    max_iterations: int = setting("at_least_one", default=200)
+    eps_abs: float = setting("non_negative", default=1e-4)
+    eps_rel: float = setting("non_negative", default=1e-4)
     adapt_rho: bool = False
-    balance: float = 10.0
-    rho_step: float = 5.0
-    rho_range: tuple[float, float] = (1e-4, 1e4)  # limits of the adaptation multiplier
-    polish_iterations: int = 10
+    balance: float = setting("positive", default=10.0)
+    rho_step: float = setting("positive", default=5.0)
+    rho_range: tuple[float, float] = setting("interval", default=(1e-4, 1e4))  # limits of the adaptation multiplier
+    polish_iterations: int = setting("non_negative", default=10)
     ddp: DDPOptions = DDPOptions(max_iterations=1, reg_init=1e-6, tol_fun=1e-12, tol_grad=1e-12)
     stage1: DDPOptions = DDPOptions()
 
     def __post_init__(self):
-        if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
-        if self.eps_abs < 0 or self.eps_rel < 0 or (self.eps_abs == 0 and self.eps_rel == 0):
-            raise ValueError("eps_abs, eps_rel must be >= 0 and not both 0")
+        validate(self)
+        if self.eps_abs == 0 and self.eps_rel == 0:
+            raise ConfigError("eps_abs and eps_rel must not both be 0", key="eps_abs/eps_rel")
 
 
 @dataclasses.dataclass

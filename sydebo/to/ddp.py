@@ -40,6 +40,8 @@ import time
 
 import torch
 
+from ..config import setting, validate
+from ..errors import ConfigError
 from .costs import QuadraticCost
 from .problem import OCProblem
 from .result import CONVERGED, DIVERGED, MAX_ITERATIONS, RUNNING, TOResult, status_names
@@ -59,13 +61,13 @@ class DDPOptions:
     the rollout of u (defect 0) at the price of N sequential steps.
     """
 
-    max_iterations: int = 100
-    tol_fun: float = 1e-5
-    tol_grad: float = 1e-5
-    tol_defect: float = 1e-9
-    reg_init: float = 1e-6
+    max_iterations: int = setting("non_negative", default=100)
+    tol_fun: float = setting("non_negative", default=1e-5)
+    tol_grad: float = setting("non_negative", default=1e-5)
+    tol_defect: float = setting("non_negative", default=1e-9)
+    reg_init: float = setting("non_negative", default=1e-6)
     reg_factor: float = 1.6
-    reg_min: float = 1e-6
+    reg_min: float = setting("positive", default=1e-6)
     reg_max: float = 1e10
     step_sizes: tuple[float, ...] = PAPER_STEP_SIZES
     line_search_chunks: tuple[int, ...] = (1, 10)
@@ -74,14 +76,15 @@ class DDPOptions:
     multiplier_merit: bool = False  # mu >= max_k |V_x,k| (exact l1 penalty): without it mu may stay 0 and a step open the gaps
 
     def __post_init__(self):
-        if self.max_iterations < 0:
-            raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
+        validate(self)
         if not self.step_sizes or any(not 0 < a <= 1 for a in self.step_sizes):
-            raise ValueError(f"step_sizes must be in (0, 1], got {self.step_sizes}")
+            raise ConfigError(key="step_sizes", expected="a non-empty list of step sizes in (0, 1]", got=self.step_sizes)
         if sum(self.line_search_chunks) < len(self.step_sizes) or min(self.line_search_chunks) < 1:
-            raise ValueError("line_search_chunks must be positive and cover all step_sizes")
-        if self.reg_factor <= 1 or self.reg_min <= 0 or self.reg_max <= self.reg_min or self.reg_init < 0:
-            raise ValueError("need reg_factor > 1, 0 < reg_min < reg_max and reg_init >= 0")
+            raise ConfigError(key="line_search_chunks", expected="positive chunk sizes that cover all step_sizes",
+                              got=self.line_search_chunks)
+        if self.reg_factor <= 1 or self.reg_max <= self.reg_min:
+            raise ConfigError("need reg_factor > 1 and reg_min < reg_max", key="reg_factor/reg_min/reg_max",
+                              got=(self.reg_factor, self.reg_min, self.reg_max))
 
 
 @dataclasses.dataclass

@@ -29,11 +29,13 @@ Settings (integrator, Baumgarte rate, friction coefficients) are a `ContactConfi
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import torch
 from torch.func import jvp, vmap
 
 from sydebo import dynamics
+from sydebo.config import setting, validate
 from sydebo.ballistics import landing_point
 from sydebo.kinematics import body_poses
 from sydebo.robot import STANDARD_GRAVITY
@@ -52,20 +54,13 @@ class ContactConfig:
     ``gripper_friction``: gripper-box coefficient mu of the friction-cone block (> 0, push).
     """
 
-    integrator: str = "rk4"
-    stabilisation: float = BAUMGARTE_RATE
-    table_friction: float = 0.3
-    gripper_friction: float = 1.0
+    integrator: Literal["rk4", "euler"] = "rk4"
+    stabilisation: float = setting("non_negative", default=BAUMGARTE_RATE)
+    table_friction: float = setting("non_negative", default=0.3)
+    gripper_friction: float = setting("positive", default=1.0)
 
     def __post_init__(self):
-        if self.integrator not in ("rk4", "euler"):
-            raise ValueError(f"integrator must be 'rk4' or 'euler', got {self.integrator!r}")
-        if not self.stabilisation >= 0:
-            raise ValueError(f"stabilisation must be >= 0, got {self.stabilisation}")
-        if not self.table_friction >= 0:
-            raise ValueError(f"table_friction must be >= 0, got {self.table_friction}")
-        if not self.gripper_friction > 0:
-            raise ValueError(f"gripper_friction must be > 0, got {self.gripper_friction}")
+        validate(self)
 
 
 def gripper_point(robot, q: torch.Tensor, qd: torch.Tensor, offset: torch.Tensor):
