@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from sydebo.planner import PlannerConfig, plan
+from sydebo.records import save_plan
 from sydebo.scenes import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,7 +41,7 @@ def run_case(name: str, config: PlannerConfig, out: Path | None) -> dict:
     best = plans[0]
     if out is not None and best.solved:
         for i, p in enumerate(plans):
-            p.save(out / name / (f"solution_{i + 1}" if k > 1 else ""), overwrite=True)
+            save_plan(p, out / name / (f"solution_{i + 1}" if k > 1 else ""), overwrite=True)
     row = {"case": name, "status": best.status, "plans": sum(p.solved for p in plans),
            "actions": len(best.actions), "cost": best.total_cost, "seconds": seconds, "target": target,
            "ratio": seconds / target, "authors": authors,

@@ -54,6 +54,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from .errors import SydeboError
     from .planner import PlannerConfig, plan
+    from .records import save_plan
     from .scenes import SceneError, load_scene
 
     try:
@@ -86,7 +87,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         return 1
     tables = []
     for k, p in enumerate(plans):
-        p.save(folder if len(plans) == 1 else folder / f"solution_{k}", overwrite=True)
+        save_plan(p, folder if len(plans) == 1 else folder / f"solution_{k}", overwrite=True)
         tables.append((f"solution {k} of {len(plans)}\n" if len(plans) > 1 else "") + p.action_table())
     (folder / "actions.txt").write_text("\n\n".join(tables) + "\n")
     print("\n\n".join(tables))

@@ -38,7 +38,6 @@ import torch
 from sydebo.query import GeometricQuery, MotionRequest, batch_segments, load_query_config, default_query_config
 from sydebo.query import Segment as QuerySegment
 from sydebo.query import MODES as QUERY_MODES
-from sydebo.records import load_rundata, write_run
 from sydebo.dynamics import forward_dynamics, rnea
 from sydebo.kinematics import frame_jacobian, frame_pose, inverse_kinematics
 from sydebo.ballistics import flight_position
@@ -244,31 +243,6 @@ class Plan(RunData):
                 "stats": self.stats, "timings": self.timings,
                 "action_costs": [{"action": s.action, "J_path": s.cost, "J_discrete": s.info.get("discrete_cost")}
                                  for s in self.segments]}
-
-    def save(self, directory: str | Path, overwrite: bool = False) -> Path:
-        """Write the run folder (``run.mcap``, ``summary.parquet``, ``replay.html``; `sydebo.records`).
-        A plan without segments (unsolved) has nothing to record: ValueError with its report."""
-        if not self.segments:
-            raise ValueError(f"an unsolved plan has no trajectories to save ({self.status}): {self.report}")
-        fields = {k: getattr(self, k) for k in ("status", "cost", "search_cost", "subtasks", "stats", "report")}
-        run = dataclasses.replace(self, metadata={**self.metadata, "plan": fields})
-        return write_run(RunData(**{f.name: getattr(run, f.name) for f in dataclasses.fields(RunData)}),
-                         directory, overwrite=overwrite)
-
-    @classmethod
-    def load(cls, directory: str | Path) -> "Plan":
-        """Read a run folder written by `save`."""
-        run = load_rundata(directory)
-        metadata = dict(run.metadata)
-        fields = metadata.pop("plan", None)
-        if fields is None:
-            raise ValueError(f"{directory} is a run folder but not a plan (no 'plan' metadata)")
-        base = {f.name: getattr(run, f.name) for f in dataclasses.fields(RunData)}
-        for segment in run.segments:
-            # the record pads a segment's residual histories to its longest one with NaN; ours are finite
-            segment.residuals = {k: v[: int(np.flatnonzero(np.isfinite(v))[-1]) + 1] if np.isfinite(v).any() else v[:0]
-                                 for k, v in segment.residuals.items()}
-        return cls(**{**base, "metadata": metadata}, **fields)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -762,3 +762,45 @@ def load_rundata(directory: str | Path, strict: bool = True, require_complete: b
                    metadata=record.metadata.get("metadata", {}), search_events=events,
                    timings={r.phase: r.seconds for r in record["timings"].itertuples(index=False)},
                    scene_data=record.metadata.get("scene"), seed=int(seed) if seed else None)
+
+
+# ------------------------------------------------------------------------------------------------
+# Plans
+# ------------------------------------------------------------------------------------------------
+def _plan_fields() -> tuple[str, ...]:
+    """What a `sydebo.planner.Plan` holds beyond its `RunData` (status, costs, subtasks, stats, report)."""
+    from .planner import Plan
+
+    base = {f.name for f in dataclasses.fields(RunData)}
+    return tuple(f.name for f in dataclasses.fields(Plan) if f.name not in base)
+
+
+def save_plan(plan: Any, directory: str | Path, *, overwrite: bool = False,
+              record_config: RecordConfig = RecordConfig()) -> Path:
+    """Write a planner `Plan` as a run folder: its trajectories, and its status, costs, subtasks,
+    statistics and report in the metadata (``"plan"``), which `load_plan` reads back. An unsolved plan
+    has no trajectories to record: `RunRecordError` with its report."""
+    if not plan.segments:
+        raise RunRecordError(f"an unsolved plan has no trajectories to save ({plan.status}): {plan.report}")
+    fields = {name: getattr(plan, name) for name in _plan_fields()}
+    run = RunData(**{f.name: getattr(plan, f.name) for f in dataclasses.fields(RunData)})
+    run.metadata = {**plan.metadata, "plan": fields}
+    return write_run(run, directory, overwrite=overwrite, record_config=record_config)
+
+
+def load_plan(directory: str | Path) -> Any:
+    """The `sydebo.planner.Plan` of a run folder written by `save_plan`."""
+    from .planner import Plan
+
+    run = load_rundata(directory)
+    metadata = dict(run.metadata)
+    fields = metadata.pop("plan", None)
+    if fields is None:
+        raise RunRecordError(f"{directory} is a run folder but not a plan (no 'plan' metadata)")
+    for segment in run.segments:
+        # the record pads a segment's residual histories to its longest one with NaN; a plan's are finite
+        segment.residuals = {k: v[: int(np.flatnonzero(np.isfinite(v))[-1]) + 1] if np.isfinite(v).any() else v[:0]
+                             for k, v in segment.residuals.items()}
+    base = {f.name: getattr(run, f.name) for f in dataclasses.fields(RunData)}
+    return Plan(**{**base, "metadata": metadata}, **fields)
+

@@ -281,6 +281,7 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     import torch
 
     from sydebo.planner import plan
+    from sydebo.records import save_plan
 
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
@@ -294,7 +295,7 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
         result = plan(point.scene(), decompose=point.decompose, seed=point.seed,
                       config=PlannerConfig.from_dict(point.planner))
         if result.segments:
-            result.save(run_dir, overwrite=True)
+            save_plan(result, run_dir, overwrite=True)
         (run_dir / PLAN_FILE).write_text(json.dumps(result.summary(), indent=2, default=str) + "\n")
         row.update(status=result.status, solved=result.solved, error="" if result.solved else result.explain(),
                    n_actions=len(result.actions), n_subtasks=len(result.subtasks), total_cost=result.total_cost,

@@ -50,7 +50,7 @@ def test_plan_writes_the_run_folder_and_an_action_table(tmp_path):
     """`plan` on a generated two-box scene (stage 1 only, coarse knots: a few seconds)."""
     import yaml
 
-    from sydebo.planner import Plan
+    from sydebo.records import load_plan
     from sydebo.scenes import generate_clutter_scene, save_scene
 
     scene_file = tmp_path / "two_boxes.yaml"
@@ -66,7 +66,7 @@ def test_plan_writes_the_run_folder_and_an_action_table(tmp_path):
     summary = json.loads((out / "plan.json").read_text())
     assert summary["status"] == "solved" and len(summary["actions"]) == 8
     assert (out / "actions.txt").read_text().splitlines()[0].split()[:3] == ["#", "subtask", "action"]
-    loaded = Plan.load(out)
+    loaded = load_plan(out)
     assert loaded.actions == summary["actions"] and loaded.seed == 1
 
 

@@ -1,7 +1,7 @@
 """`python -m sydebo track RUN_DIR` on a real refined plan (two boxes, the quick planner config):
 what it writes and measures, the boxes really carried, segments it cannot follow, bad folders.
 
-The plan is made once for the module (about 30 s on the 2-core machine) and saved with `Plan.save`.
+The plan is made once for the module (about 30 s on the 2-core machine) and saved with `sydebo.records.save_plan`.
 """
 
 import shutil
@@ -17,6 +17,7 @@ pytest.importorskip("mujoco")
 
 from sydebo import cli, records, sim  # noqa: E402
 from sydebo.planner import Plan, PlannerConfig, plan  # noqa: E402
+from sydebo.records import load_plan, save_plan  # noqa: E402
 from sydebo.scenes import generate_clutter_scene, scene_from_dict  # noqa: E402
 from sydebo.trajectory import RunData, Segment  # noqa: E402
 
@@ -29,7 +30,7 @@ def plan_dir(tmp_path_factory, robot):
     config = PlannerConfig.load(REPO / "experiments" / "configs" / "planner_quick.yaml")
     result = plan(generate_clutter_scene(2, seed=0, group_size=2), config=config, robot=robot)
     assert result.solved, result.explain()
-    return result.save(tmp_path_factory.mktemp("plan") / "two_boxes")
+    return save_plan(result, tmp_path_factory.mktemp("plan") / "two_boxes")
 
 
 def copy_of(plan_dir, tmp_path) -> Path:
@@ -74,7 +75,7 @@ def test_track_adds_both_controllers_to_the_run(plan_dir, tmp_path):
 
 
 def test_boxes_are_carried_to_their_tables(plan_dir):
-    loaded = Plan.load(plan_dir)
+    loaded = load_plan(plan_dir)
     scene = scene_from_dict(loaded.scene_data)
     report = sim.track(loaded)
     goals = {"box_1": "table_2", "box_0": "table_1"}  # the plan's moves

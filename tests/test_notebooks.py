@@ -100,10 +100,11 @@ def test_notebook_without_parameters_cell_is_refused(tmp_path):
 def test_tracking_notebook_reads_a_run_folder(kernel_env, tmp_path):
     """05_tracking with ``run_dir``: a planned run's record (a two-box clutter plan) tracked in its scene."""
     from sydebo.planner import PlannerConfig, plan
+    from sydebo.records import save_plan
     from sydebo.scenes import generate_clutter_scene
 
     config = PlannerConfig.load(NOTEBOOKS.parent / "experiments/configs/planner_quick.yaml")
-    folder = plan(generate_clutter_scene(2, seed=0, group_size=2), config=config).save(tmp_path / "run")
+    folder = save_plan(plan(generate_clutter_scene(2, seed=0, group_size=2), config=config), tmp_path / "run")
     figures = tmp_path / "figures"
     executed = run_notebook(NOTEBOOKS / "05_tracking.ipynb", {"figures_dir": str(figures), "run_dir": str(folder)},
                             tmp_path, timeout=600)

@@ -14,6 +14,7 @@ import torch
 from sydebo.dynamics import rk4_step
 from sydebo.errors import ConfigError
 from sydebo.planner import Plan, PlannerConfig, plan, resolve_to_modes
+from sydebo.records import load_plan, save_plan
 from sydebo.query.geometry import base_pose
 from sydebo.scenes import generate_clutter_scene, generate_conveyor_scene, load_scene, scene_from_dict
 from sydebo.search import SearchConfig
@@ -225,10 +226,10 @@ def test_plan_metadata_statistics_and_modes(refined, robot):
 
 
 def test_save_load_round_trip(refined, tmp_path):
-    folder = refined.save(tmp_path / "run")
+    folder = save_plan(refined, tmp_path / "run")
     for name in ("run.mcap", "summary.parquet", "replay.html"):
         assert (folder / name).is_file()
-    loaded = Plan.load(folder)
+    loaded = load_plan(folder)
     assert loaded.actions == refined.actions and loaded.status == "solved"
     assert loaded.total_cost == refined.total_cost and loaded.search_cost == refined.search_cost
     assert loaded.stats == refined.stats and loaded.subtasks == refined.subtasks

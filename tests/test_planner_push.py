@@ -125,9 +125,9 @@ def test_the_box_is_recorded_from_the_box_state(scene, stroke, frame, pin_model,
 
 
 def test_push_plan_round_trips_through_its_run_folder(pushed, tmp_path):
-    from sydebo.planner import Plan
+    from sydebo.records import load_plan, save_plan
 
-    loaded = Plan.load(pushed.save(tmp_path / "run"))
+    loaded = load_plan(save_plan(pushed, tmp_path / "run"))
     assert all(a.equals(b) for a, b in zip(loaded.segments, pushed.segments))
     assert loaded.segments[1].info["pieces"][0]["contact"] == pushed.segments[1].info["pieces"][0]["contact"]
     assert loaded.metadata["to_modes"] == pushed.metadata["to_modes"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sydebo.planner import Plan
+from sydebo.records import load_plan
 from sydebo.errors import ConfigError
 from sydebo.sweep import RESULT_FILE, SweepConfig, SweepError, read_result, run_dir, run_sweep
 
@@ -49,7 +49,7 @@ def test_smoke_table_matches_run_folders(smoke):
     for point, row in zip(points, table.to_dict("records")):
         folder = run_dir(config, point, out)
         assert Path(row["run_dir"]) == folder and read_result(folder)["id"] == point.id
-        plan = Plan.load(folder)
+        plan = load_plan(folder)
         assert plan.solved and row["n_actions"] == len(plan.actions) == 4 * point.objects
         assert row["total_cost"] == pytest.approx(plan.total_cost, rel=1e-12)
         assert row["nodes_expanded"] == plan.stats["nodes_expanded"] and row["to_calls"] == plan.stats["to_calls"]
