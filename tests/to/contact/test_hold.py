@@ -12,7 +12,7 @@ from sydebo.robot import load_robot
 from sydebo.to import ADMMOptions, DDPOptions, solve_ddp
 from sydebo.to.contact import gripper_point
 
-from .oracles import pinocchio_model
+from ..oracles import pinocchio_model
 
 DT = torch.float64
 Q_START = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0], dtype=DT)
