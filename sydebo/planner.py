@@ -36,8 +36,7 @@ import numpy as np
 import torch
 
 from sydebo.query import GeometricQuery, MotionRequest, batch_segments, load_query_config, default_query_config
-from sydebo.query import Segment as QuerySegment
-from sydebo.query import MODES as QUERY_MODES
+from sydebo.query import INTERACTIONS, MotionSegment
 from sydebo.records import load_rundata, write_run
 from sydebo.contact import box_model, push_problem, solve_contact
 from sydebo.dynamics import forward_dynamics, rnea
@@ -176,7 +175,7 @@ def resolve_to_modes(robot: RobotModel, stage: int = 1) -> dict[str, str]:
     if stage not in (1, 2):
         raise ValueError(f"stage must be 1 or 2, got {stage!r}")
     modes = {}
-    for mode in QUERY_MODES:
+    for mode in INTERACTIONS:
         spec = TO_MODES.get(mode)
         arm_only = spec is not None and set(spec.state_layout(robot)) == {"q", "qd"}
         contact = stage == 2 and spec is not None and mode in STAGE2_CONTACT_MODES
@@ -217,7 +216,7 @@ class SegmentSolution:
     """One query segment's optimised trajectory: ``x [N+1, 14]`` (the arm's), ``u [N, 7]``, its J, solver
     status, largest dynamics gap and (stage 2) ADMM iterations and residual histories per block."""
 
-    segment: QuerySegment
+    segment: MotionSegment
     to_mode: str
     x: torch.Tensor
     u: torch.Tensor
@@ -376,7 +375,7 @@ class _Planner:
         solved: dict[tuple[int, int], SegmentSolution] = {}
         started = time.perf_counter()
         for batch in batch_segments(alive, include_stationary=True):
-            to_mode = self.modes[batch.mode]
+            to_mode = self.modes[batch.interaction]
             problem = OCProblem(self.robot, batch.x0, batch.x_goal, batch.N, batch.dt, mode=to_mode)
             result = solve_ddp(problem, self.config.ddp)
             self.counts["stage1_ddp_calls"] += 1
@@ -422,8 +421,8 @@ class _Planner:
                     if short:
                         return self._reject(path, f"{stage1.request.action.name}, segment '{piece.segment.name}': "
                                                   f"infeasible: {short}")
-                    carrying = carried is not None and piece.segment.mode in _CARRYING_MODES
-                    if self.refine_modes[piece.segment.mode] == "push" and piece.segment.box is not None:
+                    carrying = carried is not None and piece.segment.interaction in _CARRYING_MODES
+                    if self.refine_modes[piece.segment.interaction] == "push" and piece.segment.box is not None:
                         refined = self._refine_push(piece, x, parent.world[0], stage1.request)
                     else:
                         refined = self._refine_segment(piece, x, self._carrying(carried) if carrying else None)
@@ -575,7 +574,7 @@ class _Planner:
         if self.query.config.clearance is None:
             return None
         s = refined.segment
-        held = world.held if s.mode in _CARRYING_MODES else None
+        held = world.held if s.interaction in _CARRYING_MODES else None
         poses = self.query.tcp_pose(refined.x[:, :self.robot.nq])
         t0, t1 = s.t_start, s.t_start + s.duration
 
@@ -714,7 +713,7 @@ def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subt
         gripper.append(np.linspace(width, s.gripper_width, s.N + 1)[first:])
         width = s.gripper_width
         residuals.update({f"{s.name}/{block}": history for block, history in piece.residuals.items()})
-        pieces.append({"name": s.name, "mode": s.mode, "to_mode": piece.to_mode, "N": s.N, "dt": s.dt, "checked": s.checked,
+        pieces.append({"name": s.name, "mode": s.interaction, "to_mode": piece.to_mode, "N": s.N, "dt": s.dt, "checked": s.checked,
                        "status": piece.status, "cost": piece.cost, "defect": piece.defect,
                        "admm_iterations": piece.admm_iterations, "warm_start": piece.warm_start,
                        "payload": None if piece.payload is None else dict(piece.payload.spec),
@@ -727,7 +726,7 @@ def _action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subt
     x = np.concatenate(x)
     statuses = {p["status"] for p in pieces}
     request = edge.request
-    carrying = any(p.segment.mode in _CARRYING_MODES for p in edge.segments)
+    carrying = any(p.segment.interaction in _CARRYING_MODES for p in edge.segments)
     nq = x.shape[1] // 2
     tcp = planner.query.tcp_pose(torch.from_numpy(x[:, :nq]))
     held_before, held_after = parent_world.held, request.world.held

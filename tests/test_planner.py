@@ -472,7 +472,7 @@ def test_refined_pieces_too_close_to_the_scene_are_rejected(scene, robot):
     last knot is its lowest (a grasp or placement reaching its contact) is allowed down to that knot."""
     from sydebo.kinematics import inverse_kinematics
     from sydebo.planner import SegmentSolution, _Planner, _too_close
-    from sydebo.query import Segment as QuerySegment
+    from sydebo.query import MotionSegment
     from sydebo.query.geometry import gripper_rotation
 
     planner = _Planner(scene, robot, QUICK, seed=0, progress=None)
@@ -495,8 +495,8 @@ def test_refined_pieces_too_close_to_the_scene_are_rejected(scene, robot):
         q = torch.stack(path)
         x = torch.cat((q, torch.zeros_like(q)), -1)
         N = len(path) - 1
-        segment = QuerySegment("(test)", "move", "free", q[0], q[-1], x[0, 7:], x[-1, 7:], N, 0.1, 2.0, None, 0.1, 40.0,
-                               False, None, checked)
+        segment = MotionSegment("(test)", "move", "free", q[0], q[-1], x[0, 7:], x[-1, 7:], N, 0.1, 2.0, None, 0.1, 40.0,
+                                False, None, checked)
         solution = SegmentSolution(segment, "free", x, torch.zeros(N, 7, dtype=x.dtype), 0.0, "converged", 0.0)
         return dataclasses.replace(solution, clearance=planner._clearance(solution, world))
 

@@ -192,7 +192,7 @@ def test_top_grasp_waypoints_sit_above_the_box_centre(clutter, clutter_query, ro
     for seg in (pre, grasp):  # FK of the IK solution reaches the waypoint
         position, rotation = pose_residual(world_tcp(robot, clutter, seg.goal_q), seg.target)
         assert position <= POSITION_TOL and rotation <= ROTATION_TOL
-    assert pre.mode == grasp.mode == "free" and grasp.gripper_width == clutter_query.config.gripper.open_width
+    assert pre.interaction == grasp.interaction == "free" and grasp.gripper_width == clutter_query.config.gripper.open_width
 
 
 def test_side_grasp_approaches_along_the_robot_forward_axis(clutter, clutter_query, robot):
@@ -285,7 +285,7 @@ def test_move_to_push_waits_for_the_box_then_push_meets_it(conveyor, conveyor_qu
     assert pre.end_time - arrival == pytest.approx(expected_wait, abs=conveyor_query.config.timing.dt)
     assert segment(pre, "wait").stationary
     (push,) = conveyor_query.expand(pre.world, pre.robot, ["(push iiwa box_4 bin_0)"])
-    assert push.feasible and push.segments[0].mode == "push"
+    assert push.feasible and push.segments[0].interaction == "push"
     landed = push.world.boxes["box_4"]
     bin_0 = [b for b in conveyor.bins if b.name == "bin_0"][0]
     assert landed.where == "bin_0" and not landed.moving
@@ -354,7 +354,7 @@ def test_throw_release_lands_the_box_in_the_far_bin(conveyor, conveyor_query, ro
         (request,) = conveyor_query.expand(world, robot_state, [action])
         world, robot_state = request.world, request.robot
     (throw,) = conveyor_query.expand(world, robot_state, ["(throw iiwa box_0 bin_3)"])
-    assert throw.feasible and [s.mode for s in throw.segments] == ["hold", "hold", "throw", "free", "free"]
+    assert throw.feasible and [s.interaction for s in throw.segments] == ["hold", "hold", "throw", "free", "free"]
     landing = throw.segments[-1]  # the arm waits, still, until the box rests in the bin
     assert landing.name == "landing" and landing.stationary
     release = throw.throw
@@ -473,7 +473,7 @@ def test_children_batch_by_mode_and_knots(clutter_query):
     for batch in batches:
         for b, (r, s) in enumerate(batch.members):
             seg = children[r].segments[s]
-            assert seg.mode == batch.mode and seg.N == batch.N and batch.dt[b] == seg.dt
+            assert seg.interaction == batch.interaction and seg.N == batch.N and batch.dt[b] == seg.dt
             assert torch.equal(batch.x0[b], torch.cat((seg.start_q, seg.start_qd)))
             assert torch.equal(batch.x_goal[b], torch.cat((seg.goal_q, torch.zeros(7, dtype=torch.float64))))
     # Continuity: each segment starts where the previous one ends; the first at the parent's q.
@@ -566,7 +566,7 @@ def stretchable(request):
     and follow-through keep their timing)."""
     names = [s.name for s in request.segments]
     timed = names.index("swing") if "swing" in names else len(names)
-    return [s for i, s in enumerate(request.segments) if i < timed and not s.stationary and s.mode in ("free", "hold")]
+    return [s for i, s in enumerate(request.segments) if i < timed and not s.stationary and s.interaction in ("free", "hold")]
 
 
 def slowest_joint_time(robot, seg) -> float:
@@ -685,7 +685,7 @@ def lowest_clearance_along(robot, scene, world, seg, exclude, samples=41):
     base[:3, :3] = [[c, -sn, 0], [sn, c, 0], [0, 0, 1]]
     base[:3, 3] = scene.robot.position
     points = [(base @ frame_pose(robot, path, frame).numpy())[:, :3, 3] for frame in GRIPPER_FRAMES]
-    if seg.mode in ("hold", "throw") and world.held is not None:  # the box leaves at the swing's end
+    if seg.interaction in ("hold", "throw") and world.held is not None:  # the box leaves at the swing's end
         tcp = base @ frame_pose(robot, path, "wsg_tcp").numpy()
         size = np.array(scene.box(world.held.name).size)
         for corner in np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size / 2:
