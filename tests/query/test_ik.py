@@ -1,0 +1,44 @@
+"""Batched waypoint IK (sydebo.query.ik): waypoints out of reach prune their child naming the waypoint, its
+pose and the residual; solutions keep off the joint limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sydebo.query import BoxPlacement
+
+from .helpers import POSITION_TOL, set_aside
+
+
+def test_far_box_is_pruned_with_action_waypoint_pose_and_residual(clutter_query):
+    world, robot_state = clutter_query.initial_state()
+    far = np.eye(4)
+    far[:3, 3] = (2.0, 0.0, 0.821)  # 2 m in front of the base
+    world = world.with_box("box_3", BoxPlacement(far, "table_0"))
+    (child,) = clutter_query.expand(world, robot_state, ["(move-to-object-top iiwa box_3 table_0)"])
+    failure = child.failure
+    assert not child.feasible and child.segments == () and child.world is None
+    assert failure.action == "(move-to-object-top iiwa box_3 table_0)" and failure.waypoint == "pre-grasp"
+    assert failure.pose[0, 3] == pytest.approx(2.0) and failure.position_error > 0.5
+    assert "pre-grasp" in str(failure) and "2.000" in str(failure) and "residual" in str(failure)
+
+
+def test_far_boxes_are_out_of_top_grasp_reach_but_side_grasps_work(clutter_query):
+    """box_0 and box_5 stand 0.84-0.87 m from the base: beyond a vertical gripper's reach, which is why
+    the authors grasped them from the side (once the boxes in their side corridors are gone: with them the
+    gripper's pre-grasp overlaps them and the clearance check prunes it)."""
+    world, robot_state = clutter_query.initial_state()
+    world = set_aside(world, ("box_1", "box_2", "box_6", "box_7"))
+    actions = [f"(move-to-object-{mode} iiwa {box} table_0)" for box in ("box_0", "box_5") for mode in ("top", "side")]
+    top_0, side_0, top_5, side_5 = clutter_query.expand(world, robot_state, actions)
+    assert not top_0.feasible and not top_5.feasible and side_0.feasible and side_5.feasible
+    assert top_0.failure.position_error > POSITION_TOL
+
+
+def test_ik_keeps_off_the_joint_limits(clutter_run, clutter_query, robot):
+    _, requests = clutter_run
+    bound = robot.planning_limits.q_max - clutter_query.config.ik.joint_margin
+    for req in requests:
+        for seg in req.motion_segments:
+            assert bool((seg.goal_q.abs() <= bound + 1e-9).all()), (req.action.name, seg.name)
