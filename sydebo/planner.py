@@ -563,7 +563,7 @@ class _Planner:
         point and time, and the least it may be (``allowed``, `_too_close`). None without a clearance
         config or when no knot is over an obstacle.
 
-        Allowed: the query's margin on the moves whose straight joint paths it checks (``Segment.checked``:
+        Allowed: the query's margin on the moves whose straight joint paths it checks (``MotionSegment.checked``:
         transfer moves, transits, the throw's pieces), 0 on the others (they leave or reach a contact: a
         lift, a descent to a grasp or placement, a gripper action), and never more than the piece's own
         first or last knot has (a lift starts with the box on the table, a placement ends 5 mm above it),

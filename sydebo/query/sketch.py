@@ -88,6 +88,7 @@ def sketch(query, draft: Draft) -> None:
 # -- pieces shared by the sketchers ------------------------------------------------------------
 def _step(query, name: str, duration: float, interaction: str, width: float, target: np.ndarray | None = None,
           wait: bool = False, transfer: bool = False) -> Step:
+    """A step discretised by the query's timing config (`sydebo.query.draft.timed_step`)."""
     return timed_step(query.config.timing, name, duration, interaction, width, target, wait, transfer)
 
 
