@@ -63,6 +63,10 @@ class PlanningLimits:
     def to(self, device=None, dtype=None) -> "PlanningLimits":
         return PlanningLimits(*(t.to(device=device, dtype=dtype) for t in dataclasses.astuple(self)))
 
+    def intersection(self, other: "PlanningLimits") -> "PlanningLimits":
+        """The boxes that satisfy both: the smaller bound of each."""
+        return PlanningLimits(*(torch.minimum(a, b) for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other))))
+
 
 @dataclasses.dataclass(frozen=True)
 class RobotModel:

@@ -13,8 +13,7 @@ gripper:
   closed_width: 0.020      # close command 20 mm (the Python setups)
   push_width: 0.050        # unused in sorting
   force: 80.0              # N (notes §4.2)
-ik:
-  frame: wsg_tcp
+ik:                         # of the robot's TCP frame (data/robots/iiwa7_limits.yaml)
   position_tolerance: 0.005  # notes §3.8 / §9: 5 mm, 0.05 rad
   rotation_tolerance: 0.05
   n_seeds: 8

@@ -12,8 +12,7 @@ gripper:
   closed_width: 0.020
   push_width: 0.050
   force: 40.0
-ik:
-  frame: wsg_tcp
+ik:                         # of the robot's TCP frame (data/robots/iiwa7_limits.yaml)
   position_tolerance: 0.005
   rotation_tolerance: 0.05
   n_seeds: 8

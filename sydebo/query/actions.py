@@ -13,10 +13,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
+from sydebo.errors import SydeboError
 from sydebo.scenes import Bin, Scene, Table
 
 
-class QueryError(ValueError):
+class QueryError(SydeboError):
     """A request the query cannot interpret: unknown action verb or arguments, unknown box or place."""
 
 

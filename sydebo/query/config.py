@@ -49,10 +49,9 @@ class GripperConfig:
 
 @dataclasses.dataclass(frozen=True)
 class IKConfig:
-    """Batched IK (``sydebo.kinematics.inverse_kinematics``) on ``frame``, within the planning limits less
-    ``joint_margin``."""
+    """Batched IK (``sydebo.kinematics.inverse_kinematics``) of the robot's TCP frame (``robot.tcp_frame``),
+    within the planning limits less ``joint_margin``."""
 
-    frame: str
     position_tolerance: float = setting("positive")
     rotation_tolerance: float = setting("positive")
     n_seeds: int = setting("positive")
@@ -173,7 +172,7 @@ class ThrowConfig:
     ``max_speed_ratio`` of the velocity limits is pruned. ``release_seed``: the joint vector the release's
     IK starts from (the ratio depends on the arm's branch there; None: the previous waypoint's). Wind-up and follow-through are placed in joint
     space from the release state (uniform acceleration over the swing, uniform deceleration after it;
-    `GeometricQuery._throw_releases`), so the swing's duration sets how far back the wind-up lies; the
+    `sydebo.query.throw.throw_releases`), so the swing's duration sets how far back the wind-up lies; the
     lift -> wind-up, swing and follow-through paths are clearance-checked (``ClearanceConfig``; a throw that
     fails is pruned). The contact-modes optimiser refines the release state; this is its starting point."""
 
@@ -240,7 +239,6 @@ class QueryConfig:
     belt: BeltConfig | None = None
     transit: TransitConfig | None = None
     clearance: ClearanceConfig | None = None
-    gravity: float = setting("positive", default=9.81)
 
     def __post_init__(self) -> None:
         for name, count in _DURATION_COUNTS.items():

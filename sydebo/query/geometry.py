@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from sydebo.scenes import Bin, Scene, Surface, Table, axes_xy
+from sydebo.spatial import yaw_pose
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -80,10 +81,6 @@ def level_gripper(direction_h: np.ndarray, elevation: float = 0.0) -> np.ndarray
     return gripper_rotation(pitched(direction_h, elevation), np.cross(Z, direction_h))
 
 
-def box_pose(position, yaw: float) -> np.ndarray:
-    return transform(yaw_rotation(yaw), position)
-
-
 def upright(pose: np.ndarray) -> np.ndarray:
     """The pose with its rotation replaced by the nearest rotation about world z (a box set down)."""
     return transform(yaw_rotation(yaw_of(pose[:3, :3])), pose[:3, 3])
@@ -91,7 +88,7 @@ def upright(pose: np.ndarray) -> np.ndarray:
 
 def base_pose(scene: Scene) -> np.ndarray:
     """The robot base frame in the world."""
-    return box_pose(scene.robot.position, scene.robot.yaw)
+    return yaw_pose(scene.robot.position, scene.robot.yaw)
 
 
 def radial(scene: Scene, point) -> np.ndarray:
@@ -239,7 +236,6 @@ __all__ = [
     "bin_opening_centre",
     "bin_release_point",
     "box_corners",
-    "box_pose",
     "elevation",
     "gripper_rotation",
     "horizontal_distance",

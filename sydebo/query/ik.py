@@ -41,7 +41,7 @@ def solve_waypoints(query, drafts: list[Draft], pending: dict[int, list[Step]] |
         targets = torch.as_tensor(np.stack([query.base_inverse @ step.target for _, step in members]),
                                   dtype=query.robot.dtype, device=query.robot.device)
         seeds = torch.stack([current[i] if step.q is None else step.q for i, step in members])
-        result = inverse_kinematics(query.ik_robot, targets, frame=ik.frame, q_seed=seeds, n_seeds=ik.n_seeds,
+        result = inverse_kinematics(query.ik_robot, targets, frame=query.robot.tcp_frame, q_seed=seeds, n_seeds=ik.n_seeds,
                                     position_tolerance=ik.position_tolerance, rotation_tolerance=ik.rotation_tolerance,
                                     max_iterations=ik.max_iterations, seed=ik.seed + level)
         for j, (i, step) in enumerate(members):

@@ -62,7 +62,8 @@ class GeometricQuery:
         self.scene = scene
         self.robot = robot
         self.config = config or default_query_config(scene.scenario)
-        robot.frame(self.config.ik.frame)  # unknown frame -> KeyError naming the known ones
+        if robot.tcp_frame is None:
+            raise QueryError(f"robot {robot.name!r} names no tcp_frame (the frame that grasps; its limits YAML)")
         throw = self.config.throw
         if throw is not None and throw.release_seed is not None and len(throw.release_seed) != robot.nq:
             raise QueryError(f"throw.release_seed has {len(throw.release_seed)} joint values; robot {robot.name!r} has {robot.nq}")
@@ -110,7 +111,7 @@ class GeometricQuery:
 
     def tcp_pose(self, q: torch.Tensor) -> np.ndarray:
         """World pose(s) of the IK frame at joint vector(s) q ([..., n] -> [..., 4, 4])."""
-        pose = frame_pose(self.robot, q, self.config.ik.frame).detach().cpu().numpy()
+        pose = frame_pose(self.robot, q, self.robot.tcp_frame).detach().cpu().numpy()
         return self.base @ pose
 
     def clearance(self, poses: np.ndarray, world: WorldState, t0: float, t1: float, held: HeldBox | None = None,

@@ -36,7 +36,9 @@ import math
 import numpy as np
 import torch
 
+from sydebo.robot import STANDARD_GRAVITY
 from sydebo.scenes import Bin
+from sydebo.spatial import yaw_pose
 
 from .actions import SKETCHERS, QueryError, find_bin, find_table, sketcher
 from .draft import Draft, Step, ThrowDraft, joint_step, timed_step
@@ -44,7 +46,6 @@ from .geometry import (
     Z,
     ballistic_launch,
     bin_opening_centre,
-    box_pose,
     gripper_rotation,
     horizontal_unit,
     inverse,
@@ -235,7 +236,7 @@ def sketch_table(query, draft: Draft) -> None:
     height = query.scene.box(action.box).size[2]
     centre = (*slots[slot], table.top_z + height / 2 + config.clearance)
     outward = radial(query.scene, centre)
-    candidates = [box_pose(centre, table.yaw + k * math.pi / 2) @ inverse(held.grasp) for k in range(4)]
+    candidates = [yaw_pose(centre, table.yaw + k * math.pi / 2) @ inverse(held.grasp) for k in range(4)]
     target = max(candidates, key=lambda tcp: outward_alignment(tcp[:3, :3], outward))
     _carry(query, draft, ("pre-place", "place"), config.durations, translated(target, config.approach * Z), target)
     reserved = dataclasses.replace(held, destination=(table.name, slot))
@@ -310,7 +311,7 @@ def sketch_throw(query, draft: Draft) -> None:
     base_point = np.asarray(query.scene.robot.position)
     spec = config.release
     release = transform(level_gripper(outward, spec.elevation), base_point + spec.radius * outward + spec.height * Z)
-    launch = ballistic_launch((release @ held.grasp)[:3, 3], target_point, config.launch_angle, query.config.gravity)
+    launch = ballistic_launch((release @ held.grasp)[:3, 3], target_point, config.launch_angle, STANDARD_GRAVITY)
     if launch is None:
         draft.fail(f"{bin_.name}'s opening lies above the {config.launch_angle:.2f} rad launch line from the release point")
         return
@@ -325,7 +326,7 @@ def sketch_throw(query, draft: Draft) -> None:
     draft.steps.append(swing)
     draft.steps.append(joint_step(timing, "follow-through", durations[2], "free", gripper.open_width))
     height = query.scene.box(action.box).size[2]
-    landed = box_pose((*target_point[:2], bin_.bottom_z + height / 2), bin_.yaw)
+    landed = yaw_pose((*target_point[:2], bin_.bottom_z + height / 2), bin_.yaw)
     draft.throw = ThrowDraft(target=target_point, grasp=held.grasp, swing=len(draft.steps) - 2, rest_z=landed[2, 3])
     draft.finish = lambda tcp, t: (
         draft.world.with_held(None).with_box(action.box, BoxPlacement(landed, bin_.name, t)), False)
@@ -432,5 +433,5 @@ def sketch_push(query, draft: Draft) -> None:
     bin_ = find_bin(query.scene, action.place)
     height = query.scene.box(action.box).size[2]
     yaw = math.atan2(*draft.world.boxes[action.box].pose[[1, 0], 0])
-    landed = box_pose((*final[:2], bin_.bottom_z + height / 2), yaw)
+    landed = yaw_pose((*final[:2], bin_.bottom_z + height / 2), yaw)
     draft.finish = lambda tcp, t: (draft.world.with_box(action.box, BoxPlacement(landed, bin_.name, t)), True)

@@ -15,8 +15,9 @@ import numpy as np
 import torch
 
 from sydebo.scenes import Scene
+from sydebo.spatial import yaw_pose
 
-from .geometry import box_pose, table_slots, translated
+from .geometry import table_slots, translated
 
 
 def _frozen(array) -> np.ndarray:
@@ -87,7 +88,7 @@ class WorldState:
         for box in scene.boxes:
             support = scene.support_of(box)
             velocity = scene.belt.velocity if support is scene.belt else (0.0, 0.0, 0.0)
-            boxes[box.name] = BoxPlacement(box_pose(box.position, box.yaw), support.name, 0.0, velocity)
+            boxes[box.name] = BoxPlacement(yaw_pose(box.position, box.yaw), support.name, 0.0, velocity)
         if slot_pitch is not None:
             for table in scene.tables:
                 slots = table_slots(scene, table, slot_pitch, slot_edge_margin, slot_reach)

@@ -6,12 +6,12 @@ and follow-through placed in joint space around it (docs/query.md, "Throw").
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 
+from sydebo.ballistics import fall_time
 from sydebo.kinematics import frame_jacobian
+from sydebo.robot import STANDARD_GRAVITY
 
 from .draft import Draft, timed_step
 from .geometry import ballistic_launch, min_max_solution
@@ -30,7 +30,7 @@ def throw_releases(query, drafts: list[Draft]) -> None:
     if not drafts:
         return
     q = torch.stack([d.steps[d.throw.swing].q for d in drafts])
-    jacobian = frame_jacobian(query.robot, q, query.config.ik.frame).detach().cpu().numpy()  # base axes
+    jacobian = frame_jacobian(query.robot, q, query.robot.tcp_frame).detach().cpu().numpy()  # base axes
     tcp = query.tcp_pose(q)
     limits = query.robot.planning_limits
     qd_max, q_max = limits.qd_max.detach().cpu().numpy(), limits.q_max.detach().cpu().numpy()
@@ -50,7 +50,7 @@ def _release_velocity(query, draft: Draft, jac: np.ndarray, pose: np.ndarray, qd
     config, throw = query.config.throw, draft.throw
     # Launch from where the IK solution holds the box (within the IK tolerance of the nominal pose).
     position = (pose @ throw.grasp)[:3, 3]
-    launch = ballistic_launch(position, throw.target, config.launch_angle, query.config.gravity)
+    launch = ballistic_launch(position, throw.target, config.launch_angle, STANDARD_GRAVITY)
     if launch is None:
         draft.fail(f"{draft.action.place}'s opening lies above the launch line from the reached release point")
         return None
@@ -89,10 +89,9 @@ def _place_around_release(query, draft: Draft, qd: np.ndarray, q_max: np.ndarray
 
 def _wait_for_landing(query, draft: Draft) -> None:
     """The action ends when the box rests in the bin: the arm waits (still) for the rest of the flight."""
-    throw, gravity = draft.throw, query.config.gravity
+    throw = draft.throw
     follow = draft.steps[throw.swing + 1]
-    vz, drop = float(throw.velocity[2]), float(throw.position[2] - throw.rest_z)
-    landing = (vz + math.sqrt(vz * vz + 2 * gravity * drop)) / gravity
+    landing = fall_time(float(throw.velocity[2]), float(throw.position[2] - throw.rest_z), STANDARD_GRAVITY)
     if landing > follow.duration:
         draft.steps.append(timed_step(query.config.timing, "landing", landing - follow.duration, "free",
                                       follow.gripper_width, wait=True))

@@ -17,16 +17,16 @@ def test_builtin_configs_load():
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda d: d["lift"].pop("height"), "lift.height: missing"),
-    (lambda d: d["lift"].update(hight=0.2), "unknown key(s) ['hight']"),
-    (lambda d: d["top_grasp"].update(approach=-0.1), "top_grasp.approach must be > 0"),
-    (lambda d: d["top_grasp"].update(durations=[2.5]), "top_grasp.durations must list 2 durations"),
+    (lambda d: d["lift"].pop("height"), "lift.height: missing (required)"),
+    (lambda d: d["lift"].update(hight=0.2), "lift.hight: unknown key ['hight']"),
+    (lambda d: d["top_grasp"].update(approach=-0.1), "top_grasp.approach: expected > 0, got -0.1"),
+    (lambda d: d["top_grasp"].update(durations=[2.5]), "top_grasp.durations: must list 2 durations, got [2.5]"),
     (lambda d: d["timing"].update(dt="fast"), "timing.dt: expected a finite number"),
-    (lambda d: d["table"].update(slot_reach_top=[0.8, 0.4]), "table.slot_reach_top must be [low, high]"),
+    (lambda d: d["table"].update(slot_reach_top=[0.8, 0.4]), "table.slot_reach_top: expected [low, high] with 0 <= low < high, got [0.8, 0.4]"),
     (lambda d: d["ik"].update(n_seeds=2.5), "ik.n_seeds: expected an integer"),
-    (lambda d: d["timing"].update(velocity_margin=0.9), "timing.velocity_margin must be >= 1"),
-    (lambda d: d["clearance"].update(gripper_min=[0.0, 0.0]), "clearance.gripper_min/gripper_max must be 3 values"),
-    (lambda d: d["transit"].update(rise=0.0), "transit.rise must be > 0"),
+    (lambda d: d["timing"].update(velocity_margin=0.9), "timing.velocity_margin: expected >= 1, got 0.9"),
+    (lambda d: d["clearance"].update(gripper_min=[0.0, 0.0]), "clearance.gripper_min/gripper_max: must be 3 values each"),
+    (lambda d: d["transit"].update(rise=0.0), "transit.rise: expected > 0, got 0.0"),
 ])
 def test_bad_config_is_rejected_with_the_key(edit, message):
     data = yaml.safe_load((QUERY_DIR / "clutter.yaml").read_text())
