@@ -1,9 +1,15 @@
-"""Shared fixtures: the IIWA7 model and its independent Pinocchio counterpart (test oracle)."""
+"""Shared fixtures: the IIWA7 model and its independent Pinocchio counterpart (test oracle), and the
+two-box clutter plan (planner_quick.yaml, refined), planned once per test session and saved once."""
+
+from pathlib import Path
 
 import pytest
 import torch
 
 from sydebo.robot import load_robot
+
+REPO = Path(__file__).resolve().parent.parent
+QUICK_CONFIG = REPO / "experiments" / "configs" / "planner_quick.yaml"
 
 
 def pytest_collection_modifyitems(config, items):
@@ -43,3 +49,35 @@ def random_states(robot):
     qdd = 5.0 * torch.randn(128, n, generator=generator, dtype=torch.float64)
     tau = 30.0 * torch.randn(128, n, generator=generator, dtype=torch.float64)
     return q, qd, qdd, tau
+
+
+@pytest.fixture(scope="session")
+def two_box_scene():
+    """One red box behind one black box on the clutter table (`generate_clutter_scene(2, group_size=2)`)."""
+    from sydebo.scenes import generate_clutter_scene
+
+    return generate_clutter_scene(2, seed=0, group_size=2)
+
+
+@pytest.fixture(scope="session")
+def two_box_plan(two_box_scene, robot):
+    """The two-box scene planned and refined with planner_quick.yaml (8 actions; about 20 s on 2 cores).
+    Shared by every test that needs a refined plan: treat it as read-only."""
+    from sydebo.planner import PlannerConfig, plan
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = plan(two_box_scene, config=PlannerConfig.load(QUICK_CONFIG), robot=robot)
+    finally:
+        torch.set_num_threads(threads)
+    assert result.solved, result.explain()
+    return result
+
+
+@pytest.fixture(scope="session")
+def two_box_run(two_box_plan, tmp_path_factory) -> Path:
+    """`two_box_plan`'s run folder (`sydebo.records.save_plan`); read-only: copy it to add files."""
+    from sydebo.records import save_plan
+
+    return save_plan(two_box_plan, tmp_path_factory.mktemp("two_box") / "run")

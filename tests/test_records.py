@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from sydebo import records
-from sydebo.records import IncompleteRunWarning, RecordConfig, RunRecordError, RunWriter, load_run, load_rundata, write_run
+from sydebo.records import IncompleteRunWarning, load_plan, save_plan, RecordConfig, RunRecordError, RunWriter, load_run, load_rundata, write_run
 from sydebo.trajectory import RunData, Segment
 
 REPO = Path(__file__).resolve().parent.parent
@@ -351,3 +351,17 @@ def test_complete_run_folder_with_replay_page(tmp_path, run_data):
     record = load_run(directory)
     assert record.complete and record.metadata["scene"]["name"] == "clutter"
     assert "MeshCat.Viewer" in (directory / "replay.html").read_text()
+
+
+def test_plan_round_trip(two_box_plan, tmp_path):
+    """`save_plan` writes a plan's run folder, `load_plan` reads back an equal plan."""
+    refined = two_box_plan
+    folder = save_plan(refined, tmp_path / "run")
+    for name in ("run.mcap", "summary.parquet", "replay.html"):
+        assert (folder / name).is_file()
+    loaded = load_plan(folder)
+    assert loaded.actions == refined.actions and loaded.status == "solved"
+    assert loaded.total_cost == refined.total_cost and loaded.search_cost == refined.search_cost
+    assert loaded.stats == refined.stats and loaded.subtasks == refined.subtasks
+    assert all(a.equals(b) for a, b in zip(loaded.segments, refined.segments))
+    assert loaded.metadata["to_modes"] == refined.metadata["to_modes"]

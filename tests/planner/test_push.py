@@ -6,21 +6,18 @@ quick config (dt 0.05). One plan (about 25 s on the 2-core machine) is shared by
 """
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from sydebo.scenes import box_body
 from sydebo.planner import PlannerConfig, plan, resolve_to_modes
 from sydebo.query.geometry import base_pose
-from sydebo.scenes import load_scene
+from sydebo.scenes import box_body, load_scene
 from sydebo.to.contact import ContactConfig
 
-from planner_helpers import PUSH_TORQUE_TOLERANCE, push_torque_residuals
+from .helpers import PUSH_TORQUE_TOLERANCE, QUICK_YAML, push_torque_residuals
 
-QUICK_YAML = Path(__file__).resolve().parents[1] / "experiments/configs/planner_quick.yaml"
 BOX = "box_4"
 
 
@@ -89,7 +86,7 @@ def test_contact_force_lies_in_the_friction_cone(stroke, frame):
 
 def test_torques_carry_the_pushed_box(stroke, frame, pin_model, pin_data):
     """τ = RNEA_arm(q, q̇, q̈) + J_pᵀ f (Pinocchio, base frame): the arm pushes with the recorded force, to the
-    quadrature error of the interval-midpoint evaluation (`planner_helpers.PUSH_TORQUE_TOLERANCE`, 0.1 N m;
+    quadrature error of the interval-midpoint evaluation (`helpers.PUSH_TORQUE_TOLERANCE`, 0.1 N m;
     measured 0.04 N m here); without f the identity misses by the box's share (median over 1 N m)."""
     segment, _ = stroke
     with_force, without = push_torque_residuals(segment, range(segment.n_intervals), frame[3], pin_model, pin_data)

@@ -1,0 +1,148 @@
+"""The entry point: `plan(scene)` -> `Plan`. Builds the query and the two stages, runs the search over
+the causal-graph subtasks (or the whole task), and assembles the solutions into plans."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Any
+
+from ..query import GeometricQuery, default_query_config, load_query_config
+from ..robot import RobotModel, load_robot
+from ..scenes import Scene, scene_to_dict
+from ..search import Root, SearchResult, Solution, search_chain, search_subtask
+from ..symbolic import problem_from_scene
+from ..symbolic.errors import SymbolicError
+from .assembly import action_segment
+from .config import PlannerConfig, resolve_to_modes
+from .pieces import Payloads, Stage2Blocks
+from .results import Plan, ProgressFn, Telemetry
+from .stage1 import edge_costs
+from .stage2 import Refinement, refine_path
+
+# The search statistics summed over every search of a plan.
+SEARCH_STATS = ("nodes_expanded", "nodes_generated", "edges_pruned", "dead_ends", "goals_found", "refinement_calls",
+                "refinement_failures", "lookahead_states")
+
+
+def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int = 0,
+         config: PlannerConfig | None = None, robot: RobotModel | None = None,
+         progress: ProgressFn | None = None) -> "Plan | list[Plan]":
+    """Plan ``scene``'s task (`sydebo.planner`). Returns a `Plan`, or the ``n_solutions`` best `Plan`s (best
+    first) when ``n_solutions > 1``. ``decompose=False`` searches the whole task at once (the scalability
+    baseline). ``seed`` seeds the IK restarts (the only randomness). ``progress(kind, data)`` is called on
+    every search event (``search_start``, ``expand``, ``refine``).
+
+    A task that cannot be solved gives a `Plan` without segments whose ``status`` says why the search
+    stopped and whose `explain()` names the failing subtask, its goals and the reasons (IK, TO status,
+    symbolic dead end, budget). Symbolic errors of the scene's problem (e.g. a goal no action achieves)
+    give ``status == "symbolic_error"``.
+    """
+    if n_solutions < 1:
+        raise ValueError(f"n_solutions must be >= 1, got {n_solutions}")
+    config = config or PlannerConfig()
+    robot = robot or load_robot(scene.robot.model)
+    started = time.perf_counter()
+    to_modes = {f"stage{k}": resolve_to_modes(robot, k) for k in ((1, 2) if config.refine else (1,))}
+    metadata = {"to_modes": to_modes, "decompose": decompose, "n_solutions": n_solutions,
+                "stand_in_modes": {stage: sorted(m for m, t in modes.items() if m != t) for stage, modes in to_modes.items()}}
+    common = dict(scene=scene.name, config=config.to_dict(), scene_data=scene_to_dict(scene), seed=seed)
+    try:
+        task = problem_from_scene(scene).load()
+    except SymbolicError as error:
+        report = f"the scene's symbolic problem cannot be solved: {error}"
+        return _failed(common, metadata, "symbolic_error", report, [], {}, {"total": time.perf_counter() - started},
+                       n_solutions)
+
+    telemetry = Telemetry(progress)
+    query = make_query(scene, robot, config, seed)
+    searches, candidates, status = _search(task, query, config, n_solutions, decompose, telemetry)
+    stats = dict(telemetry.counts)
+    for key in SEARCH_STATS:
+        stats[key] = sum(getattr(r.stats, key) for _, r in searches)
+    stats["searches"] = len(searches)
+    stats["to_calls"] = stats["stage1_ddp_calls"] + stats["stage2_admm_calls"]
+    timings = {**telemetry.times, "lookahead": sum(r.stats.time_lookahead for _, r in searches),
+               "search": sum(r.stats.time_total for _, r in searches), "total": time.perf_counter() - started}
+    common["search_events"] = telemetry.events
+    if not candidates:
+        return _unsolved(searches, status, common, metadata, stats, timings, n_solutions)
+    results = {id(t): r for t, r in searches}
+    plans = [_assemble(subtasks, solutions, cost, results, query, config, common, metadata, stats, timings)
+             for subtasks, solutions, cost in candidates]
+    return plans if n_solutions > 1 else plans[0]
+
+
+def make_query(scene: Scene, robot: RobotModel, config: PlannerConfig, seed: int) -> GeometricQuery:
+    """The geometric query of ``scene`` with the config's query settings, discretisation and the IK seed."""
+    query_config = load_query_config(config.query) if config.query else default_query_config(scene.scenario)
+    overrides = {k: v for k, v in (("dt", config.dt), ("knots_per_segment", config.knots_per_segment)) if v is not None}
+    timing = dataclasses.replace(query_config.timing, **overrides)
+    query_config = dataclasses.replace(query_config, timing=timing, ik=dataclasses.replace(query_config.ik, seed=seed))
+    return GeometricQuery(scene, robot, query_config)
+
+
+def _search(task, query: GeometricQuery, config: PlannerConfig, n_solutions: int, decompose: bool,
+            telemetry: Telemetry):
+    """The searches run ([(subtask, result)]), the candidate plans [(subtasks, solutions, cost)] and the
+    overall status."""
+    robot = query.robot
+    costs = functools.partial(edge_costs, query=query, modes=resolve_to_modes(robot, 1), options=config.ddp,
+                              telemetry=telemetry)
+    refine = None
+    if config.refine:
+        stage2 = Refinement(query, config, resolve_to_modes(robot, 2), Stage2Blocks.for_robot(robot), Payloads(query))
+        refine = functools.partial(refine_path, stage2=stage2, telemetry=telemetry)
+    search_config = dataclasses.replace(config.search, n_solutions=n_solutions)
+    root = Root(query.initial_state())
+    if decompose:
+        chain = search_chain(task, root, costs, refine, search_config)
+        return chain.searches, [(p.subtasks, p.solutions, p.cost) for p in chain.plans], str(chain.status)
+    result = search_subtask(task, root, costs, refine, search_config)
+    candidates = [((task,), (solution,), solution.cost) for solution in result.solutions]
+    return [(task, result)], candidates, "solved" if result.solutions else str(result.status)
+
+
+def _assemble(subtasks, solutions, cost, results, query: GeometricQuery, config: PlannerConfig, common, metadata,
+              stats, timings) -> Plan:
+    """One candidate's solutions (one per subtask, in order) as a `Plan`: one segment per action."""
+    segments, gripper = [], query.config.gripper.open_width
+    for k, solution in enumerate(solutions):
+        for parent, node, edge in zip(solution.path[:-1], solution.path[1:], solution.payloads):
+            segments.append(action_segment(edge, parent.world[0], gripper, k, node.discrete_cost, query))
+            gripper = edge.segments[-1].segment.gripper_width
+    search_cost = sum(s.search_cost - s.path[0].g for s in solutions)
+    entries = [_subtask_entry(t, results.get(id(t)), s) for t, s in zip(subtasks, solutions)]
+    report = (f"solved: {len(segments)} actions in {len(subtasks)} subtask(s), total cost {cost:.6g}"
+              f" ({'refined' if config.refine else 'stage 1 only'})")
+    return Plan(segments=segments, metadata=metadata, timings=timings, status="solved", cost=cost,
+                search_cost=search_cost, subtasks=entries, stats=stats, report=report, **common)
+
+
+def _subtask_entry(task, result: SearchResult | None, solution: Solution | None) -> dict[str, Any]:
+    objects = getattr(task, "objects", None) or getattr(task, "boxes", ())
+    entry = {"name": task.name, "objects": sorted(objects), "goals": sorted(task.goals)}
+    if solution is not None:
+        entry.update(actions=solution.actions, cost=solution.cost, search_cost=solution.search_cost,
+                     refined=solution.refinement is not None)
+    if result is not None:
+        entry.update(status=str(result.status), explain=result.explain(),
+                     nodes_expanded=result.stats.nodes_expanded, time=result.stats.time_total)
+    return entry
+
+
+def _unsolved(searches, status, common, metadata, stats, timings, n_solutions):
+    """The failed plan of a search that found no candidate: the first subtask without a solution."""
+    failed_task, failed_result = next(((t, r) for t, r in searches if not r.solutions), searches[-1])
+    index = [t for t, _ in searches].index(failed_task)
+    report = (f"subtask {index + 1} of the chain (objects {sorted(getattr(failed_task, 'objects', ()))}, goals "
+              f"{sorted(failed_task.goals)}) failed: {failed_result.explain()}")
+    subtasks = [_subtask_entry(t, r, r.best) for t, r in searches]
+    return _failed(common, metadata, status, report, subtasks, stats, timings, n_solutions)
+
+
+def _failed(common, metadata, status, report, subtasks, stats, timings, n_solutions):
+    failed = Plan(segments=[], metadata=metadata, timings=timings, status=status, report=report, subtasks=subtasks,
+                  stats=stats, **{"search_events": [], **common})
+    return [failed] if n_solutions > 1 else failed
