@@ -12,7 +12,10 @@ Frames and units, used throughout:
 * Tables and the belt are horizontal slabs: ``centre`` is the world xy of the middle of their top
   face, ``size`` its extent along the surface's own x and y, ``top_z`` the height of the top face.
 * A bin's ``centre`` is the world xy of the middle of its bottom, ``bottom_z`` the height of that
-  bottom, ``size`` the bin's outer extent (depth, width, height) in its own frame.
+  bottom, ``size`` the bin's outer extent (depth, width, height) in its own frame; its bottom and four
+  walls are ``BIN_WALL`` thick, inside that extent (:meth:`Bin.parts`).
+* An ``Obstacle`` is a solid box that takes no part in the task (a pillar, a shelf, a fixture): ``centre``
+  (world, m) of the box, ``size`` its full extent, ``yaw`` about world z.
 
 Built-in scenes live in ``data/scenes/<name>.yaml`` (the paper's clutter and conveyor set-ups); the
 generators below make scenes of N boxes for the scalability benchmark.
@@ -39,6 +42,8 @@ TABLE_ROLES = ("init", "goal", "free", "robot")
 REST_TOLERANCE = 2e-3
 # Boxes may touch; they overlap when they interpenetrate by more than this (m).
 OVERLAP_TOLERANCE = 1e-6
+# Thickness of a bin's bottom and walls (m).
+BIN_WALL = 0.01
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
@@ -133,6 +138,10 @@ class Surface:
         local = (np.asarray(xy, dtype=float) - self.centre) @ axes_xy(self.yaw).T
         return bool(np.all(np.abs(local) <= np.array(self.size) / 2 + 1e-9))
 
+    def solid(self) -> OrientedBox:
+        """The slab: ``thickness`` under the top face."""
+        return OrientedBox((*self.centre, self.top_z - self.thickness / 2), (*self.size, self.thickness), self.yaw)
+
 
 @dataclass(frozen=True, kw_only=True)
 class Table(Surface):
@@ -166,6 +175,19 @@ class Bin:
     def solid(self) -> OrientedBox:
         return OrientedBox((*self.centre, self.bottom_z + self.size[2] / 2), self.size, self.yaw)
 
+    def parts(self) -> dict[str, OrientedBox]:
+        """The bottom and the four walls, ``BIN_WALL`` thick inside the outer size, in the bin's own frame
+        (origin at the middle of the bottom, x along depth, y along width; the boxes' yaw is 0 there)."""
+        depth, width, height = self.size
+        wall = BIN_WALL
+        return {
+            "bottom": OrientedBox((0.0, 0.0, wall / 2), (depth, width, wall)),
+            "wall_x+": OrientedBox((depth / 2 - wall / 2, 0.0, height / 2), (wall, width, height)),
+            "wall_x-": OrientedBox((-depth / 2 + wall / 2, 0.0, height / 2), (wall, width, height)),
+            "wall_y+": OrientedBox((0.0, width / 2 - wall / 2, height / 2), (depth, wall, height)),
+            "wall_y-": OrientedBox((0.0, -width / 2 + wall / 2, height / 2), (depth, wall, height)),
+        }
+
 
 @dataclass(frozen=True)
 class Box:
@@ -184,6 +206,19 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Obstacle:
+    """A solid box in the scene that takes no part in the task (see the module docstring for its frame)."""
+
+    name: str
+    centre: Vec3
+    size: Vec3
+    yaw: float = 0.0
+
+    def solid(self) -> OrientedBox:
+        return OrientedBox(self.centre, self.size, self.yaw)
+
+
+@dataclass(frozen=True)
 class Scene:
     """A complete sorting set-up. ``sorting`` maps each colour to the destinations (table or bin
     names) its boxes go to; an empty list means boxes of that colour have no goal of their own and are
@@ -197,6 +232,7 @@ class Scene:
     belt: Belt | None = None
     bins: tuple[Bin, ...] = ()
     description: str = ""
+    obstacles: tuple[Obstacle, ...] = ()
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -279,6 +315,7 @@ def _validate(scene: Scene) -> None:
                 f"(known: {', '.join(TABLE_ROLES)})"
             )
     _check_overlaps(scene)
+    _check_obstacles(scene)
     destinations = scene.destination_names()
     for colour, targets in scene.sorting.items():
         if colour not in COLOURS:
@@ -303,6 +340,28 @@ def _check_overlaps(scene: Scene) -> None:
     for i, j in zip(*np.nonzero(np.triu(close, k=1))):
         if solids[i].overlaps(solids[j]):
             raise SceneError(f"scene {scene.name!r}: boxes {scene.boxes[i].name} and {scene.boxes[j].name} overlap")
+
+
+def _check_obstacles(scene: Scene) -> None:
+    """Obstacles: finite numbers, positive sizes, names of their own, clear of the surfaces and boxes."""
+    taken = {box.name for box in scene.boxes} | {surface.name for surface in scene.surfaces()}
+    taken |= {bin_.name for bin_ in scene.bins}
+    seen: set[str] = set()
+    for obstacle in scene.obstacles:
+        where = f"scene {scene.name!r}: obstacle {obstacle.name!r}"
+        numbers = (*obstacle.centre, *obstacle.size, obstacle.yaw)
+        if len(obstacle.centre) != 3 or len(obstacle.size) != 3 or not all(math.isfinite(v) for v in numbers):
+            raise SceneError(f"{where} needs a finite centre [x, y, z], size [x, y, z] and yaw, got "
+                             f"{obstacle.centre}, {obstacle.size}, {obstacle.yaw}")
+        if min(obstacle.size) <= 0:
+            raise SceneError(f"{where} has a non-positive size {obstacle.size}")
+        if obstacle.name in seen or obstacle.name in taken:
+            raise SceneError(f"{where}: the name is already taken in the scene")
+        seen.add(obstacle.name)
+        solid = obstacle.solid()
+        for name, other in [(s.name, s.solid()) for s in scene.surfaces()] + [(b.name, b.solid()) for b in scene.boxes]:
+            if solid.overlaps(other):
+                raise SceneError(f"{where} overlaps {name}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -376,6 +435,10 @@ def scene_from_dict(data: Mapping[str, Any]) -> Scene:
             for item in data["boxes"]
         ),
         sorting={colour: tuple(targets) for colour, targets in data["sorting"].items()},
+        obstacles=tuple(
+            Obstacle(name=item["name"], centre=vec(item["centre"]), size=vec(item["size"]), yaw=float(item.get("yaw", 0.0)))
+            for item in data.get("obstacles", ())
+        ),
     )
 
 
@@ -414,6 +477,10 @@ def scene_to_dict(scene: Scene) -> dict[str, Any]:
         for box in scene.boxes
     ]
     data["sorting"] = {colour: list(targets) for colour, targets in scene.sorting.items()}
+    if scene.obstacles:
+        data["obstacles"] = [
+            dict(name=o.name, centre=list(o.centre), size=list(o.size), yaw=o.yaw) for o in scene.obstacles
+        ]
     return data
 
 
@@ -531,12 +598,14 @@ def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) ->
 
 
 __all__ = [
+    "BIN_WALL",
     "BLACK_BOX_SIZE",
     "Belt",
     "Bin",
     "Box",
     "COLOURS",
     "LARGE_BOX_SIZE",
+    "Obstacle",
     "OrientedBox",
     "RED_BLOCK_SIZE",
     "Robot",

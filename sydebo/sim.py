@@ -196,18 +196,12 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
             body.inertia = [BELT_MASS] * 3
             body.explicitinertial = True
         for bin_ in scene.bins:
-            wall = 0.01
-            depth, width, height = bin_.size
             body = world.add_body(name=bin_.name, pos=[bin_.centre[0], bin_.centre[1], bin_.bottom_z],
                                   quat=_yaw_quat(bin_.yaw))
-            parts = {"bottom": ([0, 0, wall / 2], [depth / 2, width / 2, wall / 2]),
-                     "wall_x+": ([depth / 2 - wall / 2, 0, height / 2], [wall / 2, width / 2, height / 2]),
-                     "wall_x-": ([-depth / 2 + wall / 2, 0, height / 2], [wall / 2, width / 2, height / 2]),
-                     "wall_y+": ([0, width / 2 - wall / 2, height / 2], [depth / 2, wall / 2, height / 2]),
-                     "wall_y-": ([0, -width / 2 + wall / 2, height / 2], [depth / 2, wall / 2, height / 2])}
-            for part, (pos, half) in parts.items():
-                body.add_geom(name=f"{bin_.name}_{part}", type=mujoco.mjtGeom.mjGEOM_BOX, size=half, pos=pos,
-                              rgba=[0.5, 0.5, 0.55, 1], contype=STATIC_BIT, conaffinity=ROBOT_BIT | BOX_BIT)
+            for part, solid in bin_.parts().items():
+                body.add_geom(name=f"{bin_.name}_{part}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in solid.size],
+                              pos=list(solid.centre), rgba=[0.5, 0.5, 0.55, 1], contype=STATIC_BIT,
+                              conaffinity=ROBOT_BIT | BOX_BIT)
         for box in scene.boxes:
             body = world.add_body(name=box.name, pos=list(box.position), quat=_yaw_quat(box.yaw))
             body.add_freejoint(name=f"{box.name}_free")

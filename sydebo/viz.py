@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from .robot import RobotModel, load_robot, rpy_to_matrix
+from .scenes import BIN_WALL
 from .trajectory import RunData, as_rundata
 
 GRAVITY = 9.81
@@ -236,18 +237,11 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
             xy = np.array(belt.centre) + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
             stripe.set_transform(_pose((*xy, belt.top_z + 0.001), belt.yaw))
     for bin_ in scene.bins:
-        depth, width, height = bin_.size
-        wall = 0.01
-        parts = {"bottom": ([0, 0, wall / 2], [depth, width, wall]),
-                 "wall_x+": ([depth / 2 - wall / 2, 0, height / 2], [wall, width, height]),
-                 "wall_x-": ([-depth / 2 + wall / 2, 0, height / 2], [wall, width, height]),
-                 "wall_y+": ([0, width / 2 - wall / 2, height / 2], [depth, wall, height]),
-                 "wall_y-": ([0, -width / 2 + wall / 2, height / 2], [depth, wall, height])}
         base = _pose((*bin_.centre, bin_.bottom_z), bin_.yaw)
-        for part, (position, size) in parts.items():
+        for part, solid in bin_.parts().items():
             node = root["bins"][bin_.name][part]
-            node.set_object(g.Box(size), g.MeshLambertMaterial(color=BIN_COLOUR))
-            node.set_transform(base @ _pose(position))
+            node.set_object(g.Box(list(solid.size)), g.MeshLambertMaterial(color=BIN_COLOUR))
+            node.set_transform(base @ _pose(solid.centre))
     for box in scene.boxes:
         node = root["boxes"][box.name]
         node.set_object(g.Box(list(box.size)), g.MeshLambertMaterial(color=BOX_COLOURS.get(box.colour, 0x3060c0)))
@@ -288,7 +282,7 @@ def _rest_height(scene, xy, half_height: float) -> float:
         local = (np.asarray(xy) - bin_.centre) @ np.array([[math.cos(bin_.yaw), math.sin(bin_.yaw)],
                                                            [-math.sin(bin_.yaw), math.cos(bin_.yaw)]]).T
         if np.all(np.abs(local) <= np.array(bin_.size[:2]) / 2):
-            best = max(best, bin_.bottom_z + 0.01 + half_height)
+            best = max(best, bin_.bottom_z + BIN_WALL + half_height)
     return best
 
 
