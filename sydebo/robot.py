@@ -29,6 +29,7 @@ from .datafiles import DATA_DIR, resolve
 
 ROBOTS_DIR = DATA_DIR / "robots"
 GRAVITY = (0.0, 0.0, -9.81)
+TCP_FRAME = "wsg_tcp"  # the gripper's tool centre point, between the finger pads (docs/robot.md)
 
 
 class RobotModelError(ValueError):

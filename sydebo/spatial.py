@@ -447,3 +447,12 @@ def rotation_log(rotation: torch.Tensor) -> torch.Tensor:
         axis = torch.where((axis * vee).sum(-1, keepdim=True) < 0, -axis, axis)
         log = torch.where(near_pi[..., None], axis * angle[..., None], log)
     return log
+
+
+def quaternion_to_matrix(quat: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (w, x, y, z) ``[..., 4]`` (normalised here) -> rotations ``[..., 3, 3]``."""
+    w, x, y, z = (quat / quat.norm(dim=-1, keepdim=True)).unbind(-1)
+    return torch.stack((
+        torch.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
+        torch.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
+        torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1)), -2)

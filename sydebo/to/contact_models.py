@@ -35,9 +35,9 @@ from torch.func import jvp, vmap
 
 from sydebo import dynamics
 from sydebo.kinematics import body_poses
-from sydebo.spatial import constants
+from sydebo.robot import TCP_FRAME
+from sydebo.spatial import constants, quaternion_to_matrix
 
-TCP_FRAME = "wsg_tcp"
 BAUMGARTE_RATE = 50.0  # 1/s: critically damped, time constant 20 ms (2 dt at dt = 0.01)
 SLIDING_SPEED = 1e-3  # m/s: Coulomb friction smoothed as v / sqrt(|v|^2 + SLIDING_SPEED^2)
 GRAVITY = 9.81
@@ -74,15 +74,6 @@ def skew(v: torch.Tensor) -> torch.Tensor:
     x, y, z = v.unbind(-1)
     return torch.stack((torch.stack((zero, -z, y), -1), torch.stack((z, zero, -x), -1),
                         torch.stack((-y, x, zero), -1)), -2)
-
-
-def quaternion_to_matrix(quat: torch.Tensor) -> torch.Tensor:
-    """Unit quaternions (w, x, y, z) ``[..., 4]`` (normalised here) -> rotations ``[..., 3, 3]``."""
-    w, x, y, z = (quat / quat.norm(dim=-1, keepdim=True)).unbind(-1)
-    return torch.stack((
-        torch.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
-        torch.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
-        torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1)), -2)
 
 
 def matrix_to_quaternion(rotation: torch.Tensor) -> torch.Tensor:
