@@ -60,6 +60,7 @@ test-slow: $(VENV)/.dev
 bench: $(VENV)/.dev
 	$(PY) benchmarks/bench_dynamics.py
 	$(PY) benchmarks/bench_symbolic.py
+	$(PY) benchmarks/bench_collision.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -15,6 +15,7 @@ from sydebo.collision import (FINGER_LINKS, CollisionError, ObstacleSet, base_po
                               load_collision_model, min_clearance, scene_obstacles, signed_distances,
                               sphere_box_distance)
 from sydebo.kinematics import body_poses, frame_pose, inverse_kinematics
+from sydebo.records import load_rundata, write_run
 from sydebo.robot import TCP_FRAME
 from sydebo.scenes import SceneError, load_scene, save_scene, scene_from_dict, scene_to_dict
 from sydebo.spatial import quaternion_to_matrix
@@ -520,12 +521,15 @@ def exact_least_distance(robot, pin_geometry, scene, q, obstacles_at):
     return best
 
 
-def test_min_clearance_reports_the_fingers_in_the_table(robot, pin_geometry):
+def test_min_clearance_reports_the_fingers_in_the_table(robot, pin_geometry, tmp_path):
     heights = [0.15, 0.10, 0.05, 0.02, -0.02, 0.02, 0.05, 0.10, 0.15]  # TCP above table_1's top (m)
     top = CLUTTER.tables[2].top_z
     q = tcp_path(robot, CLUTTER, [(0.0, 0.6, top + h) for h in heights])
-    run = RunData([segment("(move iiwa)", q[:5]), segment("(move iiwa)", q[4:], t0=1.0)])
+    run = RunData([segment("(move iiwa)", q[:5]), segment("(move iiwa)", q[4:], t0=1.0)], scene="clutter")
     clearance = min_clearance(run, CLUTTER, robot)
+    # the same from a run folder
+    write_run(run, tmp_path / "run", replay_html=False)
+    assert min_clearance(load_rundata(tmp_path / "run", strict=False), CLUTTER, robot) == clearance
     exact, link, obstacle, knot = exact_least_distance(robot, pin_geometry, CLUTTER, q, lambda k: scene_obstacles(CLUTTER))
     assert (obstacle, knot) == ("table_1", 4) and link in FINGER_LINKS
     assert clearance.obstacle == "table_1" and clearance.link in FINGER_LINKS and clearance.t == 1.0
