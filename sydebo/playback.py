@@ -21,6 +21,7 @@ import torch
 from .ballistics import flight_position
 from .kinematics import frame_pose
 from .robot import STANDARD_GRAVITY, RobotModel, load_robot, urdf_shapes
+from .scenes import BIN_WALL
 from .spatial import quaternion_to_matrix, yaw_pose
 from .trajectory import RunData, TrajectoryError, as_rundata
 
@@ -47,7 +48,7 @@ def rest_height(scene, xy, half_height: float) -> float:
         local = (np.asarray(xy) - bin_.centre) @ np.array([[math.cos(bin_.yaw), math.sin(bin_.yaw)],
                                                            [-math.sin(bin_.yaw), math.cos(bin_.yaw)]]).T
         if np.all(np.abs(local) <= np.array(bin_.size[:2]) / 2):
-            best = max(best, bin_.bottom_z + 0.01 + half_height)
+            best = max(best, bin_.bottom_z + BIN_WALL + half_height)
     return best
 
 

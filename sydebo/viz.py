@@ -180,18 +180,11 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
             xy = np.array(belt.centre) + [c * local[0] - s * local[1], s * local[0] + c * local[1]]
             stripe.set_transform(yaw_pose((*xy, belt.top_z + 0.001), belt.yaw))
     for bin_ in scene.bins:
-        depth, width, height = bin_.size
-        wall = 0.01
-        parts = {"bottom": ([0, 0, wall / 2], [depth, width, wall]),
-                 "wall_x+": ([depth / 2 - wall / 2, 0, height / 2], [wall, width, height]),
-                 "wall_x-": ([-depth / 2 + wall / 2, 0, height / 2], [wall, width, height]),
-                 "wall_y+": ([0, width / 2 - wall / 2, height / 2], [depth, wall, height]),
-                 "wall_y-": ([0, -width / 2 + wall / 2, height / 2], [depth, wall, height])}
         base = yaw_pose((*bin_.centre, bin_.bottom_z), bin_.yaw)
-        for part, (position, size) in parts.items():
+        for part, solid in bin_.parts().items():
             node = root["bins"][bin_.name][part]
-            node.set_object(g.Box(size), g.MeshLambertMaterial(color=BIN_COLOUR))
-            node.set_transform(base @ yaw_pose(position))
+            node.set_object(g.Box(list(solid.size)), g.MeshLambertMaterial(color=BIN_COLOUR))
+            node.set_transform(base @ yaw_pose(solid.centre))
     for box in scene.boxes:
         node = root["boxes"][box.name]
         node.set_object(g.Box(list(box.size)), g.MeshLambertMaterial(color=BOX_COLOURS.get(box.colour, 0x3060c0)))
