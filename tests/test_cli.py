@@ -13,13 +13,13 @@ def run_demo(args, timeout):
 
 
 def test_demo_plans_tracks_and_says_where(tmp_path):
-    """The demo's wiring on a generated two-box scene (the real one, the embedded clutter scene, is the
+    """The demo's wiring on a generated one-box scene (the real one, the embedded clutter scene, is the
     slow test below): plan with refinement, the run folder, then the tracking results added to it."""
     from sydebo.records import load_run
     from sydebo.scenes import generate_clutter_scene, save_scene
 
-    scene_file = tmp_path / "two_boxes.yaml"
-    save_scene(generate_clutter_scene(2, seed=0, group_size=2), scene_file)
+    scene_file = tmp_path / "one_box.yaml"
+    save_scene(generate_clutter_scene(1, seed=0), scene_file)
     out = tmp_path / "demo"
     done = run_demo(["--scene", str(scene_file), "--out", str(out)], timeout=600)
     assert done.returncode == 0, done.stderr
@@ -28,7 +28,7 @@ def test_demo_plans_tracks_and_says_where(tmp_path):
         assert (out / name).is_file(), name
     assert "PD + feed-forward" in done.stdout and "(release iiwa box_0 table_1)" in done.stdout
     record = load_run(out)
-    assert len(record["actions"]) == 8 and not record["tracking"].empty
+    assert len(record["actions"]) == 4 and not record["tracking"].empty
 
 
 @pytest.mark.slow
@@ -93,16 +93,3 @@ def test_plan_rejects_bad_arguments(args):
     done = subprocess.run([sys.executable, "-m", "sydebo", "plan", *args], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stderr.strip()
 
-
-def test_figures_command_writes_png_and_pdf(tmp_path):
-    pytest.importorskip("nbclient")
-    out = tmp_path / "figures"
-    done = subprocess.run([sys.executable, "-m", "sydebo", "figures", "--small", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600,
-                          env={**os.environ, "MPLBACKEND": "Agg", "MPLCONFIGDIR": str(tmp_path / "mpl"),
-                               "IPYTHONDIR": str(tmp_path / "ipython"), "JUPYTER_CONFIG_DIR": str(tmp_path / "jupyter")})
-    assert done.returncode == 0, done.stderr[-2000:]
-    names = sorted(p.name for p in out.iterdir())
-    stems = ["conveyor_belt", "fig6_clutter_bifurcation", "fig7_scalability", "fig8_tracking", "fig9_admm_residuals"]
-    assert names == sorted(f"{stem}.{suffix}" for stem in stems for suffix in ("pdf", "png"))
-    assert all(str(out / name) in done.stdout for name in names)

@@ -1,7 +1,7 @@
 """`python -m sydebo track RUN_DIR` on a real refined plan (two boxes, the quick planner config):
 what it writes and measures, the boxes really carried, segments it cannot follow, bad folders.
 
-The plan is made once for the module (about 30 s on the 2-core machine) and saved with `sydebo.records.save_plan`.
+The plan is the session's two-box plan (tests/conftest.py: planned and saved once per test session).
 """
 
 import shutil
@@ -11,26 +11,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 pytest.importorskip("mujoco")
 
 from sydebo import cli, records, sim  # noqa: E402
-from sydebo.planner import Plan, PlannerConfig, plan  # noqa: E402
-from sydebo.records import load_plan, save_plan  # noqa: E402
-from sydebo.scenes import generate_clutter_scene, scene_from_dict  # noqa: E402
+from sydebo.records import load_plan  # noqa: E402
+from sydebo.scenes import scene_from_dict  # noqa: E402
 from sydebo.trajectory import RunData, Segment  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
-def plan_dir(tmp_path_factory, robot):
-    torch.set_num_threads(1)
-    config = PlannerConfig.load(REPO / "experiments" / "configs" / "planner_quick.yaml")
-    result = plan(generate_clutter_scene(2, seed=0, group_size=2), config=config, robot=robot)
-    assert result.solved, result.explain()
-    return save_plan(result, tmp_path_factory.mktemp("plan") / "two_boxes")
+def plan_dir(two_box_run):
+    return two_box_run  # the session's two-box plan (tests/conftest.py), read-only: tests copy it to add files
 
 
 def copy_of(plan_dir, tmp_path) -> Path:

@@ -1,16 +1,19 @@
-"""The paper-figure notebooks (issue 8) run top to bottom at their small default size and draw their figures.
+"""The paper-figure notebooks run top to bottom at their small default size and draw their figures.
 
-Each notebook is executed by ``sydebo.figures.run_notebook`` (nbclient) into a temporary folder, with the
-kernel ``python3`` of this interpreter and ``MPLBACKEND=Agg``. The cell it injects after the papermill
-``parameters`` cell points ``figures_dir`` at the temporary folder, so the run writes nothing into the
-repository, and checks that the kernel runs in this interpreter's environment. The notebooks end with their own check of the figure's claim
-(the K best clutter plans bifurcate; belt contacts meet the belt's prediction and throws land in their bin; the
-single search tree does no less work than the decomposed chain, or at the smoke size both agree; residuals fall;
-feed-forward tracks better than PD alone), which fails the cell and so the test.
+`python -m sydebo figures --small` executes every notebook once per test session (`small_figures`), with
+``sydebo.figures.run_notebook`` (nbclient), the kernel ``python3`` of this interpreter and ``MPLBACKEND=Agg``;
+the cell it injects after the papermill ``parameters`` cell points ``figures_dir`` at a temporary folder,
+so the run writes nothing into the repository, and checks that the kernel runs in this interpreter's
+environment. The notebooks end with their own check of the figure's claim (the K best clutter plans
+bifurcate; belt contacts meet the belt's prediction and throws land in their bin; the single search tree
+does no less work than the decomposed chain, or at the smoke size both agree; residuals fall; feed-forward
+tracks better than PD alone), which fails the cell, the command and so the tests.
 """
 
 import os
 import struct
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -78,15 +81,33 @@ def test_notebooks_are_stored_without_outputs():
         assert len(tagged) == 1 and "figures_dir" in tagged[0].source, name
 
 
+@pytest.fixture(scope="module")
+def small_figures(kernel_env, tmp_path_factory):
+    """`python -m sydebo figures --small`, run once: every notebook executed at its small size. Returns
+    (the figure folder, the command's result)."""
+    out = tmp_path_factory.mktemp("figures") / "figures"
+    done = subprocess.run([sys.executable, "-m", "sydebo", "figures", "--small", "--out", str(out)],
+                          capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    return out, done
+
+
 @pytest.mark.parametrize("name", sorted(FIGURES))
-def test_notebook_runs_and_draws_its_figure(name, kernel_env, tmp_path):
-    figures = tmp_path / "figures"
-    run_notebook(NOTEBOOKS / f"{name}.ipynb", {"figures_dir": str(figures)}, tmp_path, timeout=300)
+def test_notebook_runs_and_draws_its_figure(name, small_figures):
+    figures, done = small_figures
+    assert done.returncode == 0, done.stderr[-2000:]
     stem, size = FIGURES[name]
     png, pdf = figures / f"{stem}.png", figures / f"{stem}.pdf"
     assert _png_size(png) == size
     assert png.stat().st_size > 20_000  # a drawn figure, not a blank canvas (a blank 1050x600 PNG is 4 kB)
     assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 5_000
+
+
+def test_figures_command_writes_png_and_pdf(small_figures):
+    out, done = small_figures
+    assert done.returncode == 0, done.stderr[-2000:]
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(f"{stem}.{suffix}" for stem, _ in FIGURES.values() for suffix in ("pdf", "png"))
+    assert all(str(out / name) in done.stdout for name in names)
 
 
 def test_notebook_without_parameters_cell_is_refused(tmp_path):
@@ -97,14 +118,11 @@ def test_notebook_without_parameters_cell_is_refused(tmp_path):
         run_notebook(path, {}, tmp_path / "run")
 
 
-def test_tracking_notebook_reads_a_run_folder(kernel_env, tmp_path):
-    """05_tracking with ``run_dir``: a planned run's record (a two-box clutter plan) tracked in its scene."""
-    from sydebo.planner import PlannerConfig, plan
-    from sydebo.records import save_plan
-    from sydebo.scenes import generate_clutter_scene
-
-    config = PlannerConfig.load(NOTEBOOKS.parent / "experiments/configs/planner_quick.yaml")
-    folder = save_plan(plan(generate_clutter_scene(2, seed=0, group_size=2), config=config), tmp_path / "run")
+@pytest.mark.slow
+def test_tracking_notebook_reads_a_run_folder(kernel_env, two_box_run, tmp_path):
+    """05_tracking with ``run_dir``: a planned run's record (the session's two-box clutter plan) tracked in its
+    scene. Slow: the default suite runs every notebook once, in `small_figures`."""
+    folder = two_box_run
     figures = tmp_path / "figures"
     executed = run_notebook(NOTEBOOKS / "05_tracking.ipynb", {"figures_dir": str(figures), "run_dir": str(folder)},
                             tmp_path, timeout=600)
