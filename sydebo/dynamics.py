@@ -114,7 +114,7 @@ def _in_batch_first_chunks(function, size: int, *columns: torch.Tensor):
 # motion transform and likewise for the force transform X(q)^T, so each is one product with a
 # constant [18, 6] = [A; B; C] and two multiply-adds (in place on the product): about 35 % less
 # time than ``spatial``'s two-step form (product, rotation of the rows, a select, and for forces a
-# second product), measured on the former derivative recursion's [6, 14, M] tangents. Used by the
+# second product; docs/dynamics.md). Used by the
 # RNEA and CRBA of the recorded path. The matrices are read off the ``spatial`` transforms, so the
 # maths is theirs.
 _AFFINE: dict[int, tuple] = {}

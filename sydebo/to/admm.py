@@ -47,18 +47,16 @@ from .result import CONVERGED, DIVERGED, MAX_ITERATIONS, RUNNING, TOResult, stat
 
 @dataclasses.dataclass(frozen=True)
 class ADMMOptions:
-    """DDP-ADMM settings.
+    """DDP-ADMM settings (defaults: the paper's tolerances; docs/to.md gives the measurements behind them).
 
     ``ddp`` is the DDP block run in every ADMM iteration: one warm-started Gauss-Newton step by
-    default (the paper code ran 15 iLQR iterations; on the Fig. 9 segment one step gave the same
-    residual per ADMM iteration at a third of the cost), with tolerances tight enough that it always
-    steps. ``ddp.multiplier_merit`` (off) stops the one-step blocks from opening the gaps without bound
-    on a stage-1 warm start far outside the boxes (clutter box_3 pre-place: gaps 30 -> 7e8 in 12
-    iterations, then "diverged"), but slowed the small clutter scene's pre-grasp past 200 iterations. When the residuals have met the tolerance, ``polish_iterations`` more DDP iterations at
-    the final xbar, w close the dynamics gaps. ``stage1`` is the plain DDP solve used as the warm
-    start when none is given. ``adapt_rho`` switches on residual balancing (off: the paper's fixed
-    rho; it helped on a double integrator, 5x fewer iterations, and hurt on the arm's Fig. 9
-    segment, where it lowered the velocity and torque penalties).
+    default (the paper code ran 15 iLQR iterations; one step gives the same residual per ADMM iteration
+    at a third of the cost), with tolerances tight enough that it always steps. ``ddp.multiplier_merit``
+    (off) keeps the one-step blocks from opening the gaps without bound from a warm start far outside
+    the boxes, at the price of slower convergence elsewhere. When the residuals have met the tolerance,
+    ``polish_iterations`` more DDP iterations at the final xbar, w close the dynamics gaps. ``stage1``
+    is the plain DDP solve used as the warm start when none is given. ``adapt_rho`` switches on
+    residual balancing (off: the paper's fixed rho, which does better on the arm's constrained moves).
     """
 
     max_iterations: int = setting("at_least_one", default=200)
