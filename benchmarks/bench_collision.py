@@ -22,23 +22,10 @@ import coal
 import numpy as np
 import torch
 
+from bench_dynamics import best_time  # this folder: the shared timing rule
 from sydebo.collision import base_pose, load_collision_model, scene_obstacles, signed_distances
 from sydebo.robot import load_robot
 from sydebo.scenes import load_scene
-
-
-def best_time(fn, repeats: int, min_seconds: float = 0.3) -> float:
-    """Median of repeated wall times (s), after one warm-up call; repeats until min_seconds spent."""
-    fn()
-    times = []
-    start = time.perf_counter()
-    while len(times) < repeats or time.perf_counter() - start < min_seconds:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-        if len(times) >= 50 * repeats:
-            break
-    return statistics.median(times)
 
 
 def main() -> None:

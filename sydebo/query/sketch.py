@@ -377,16 +377,26 @@ def _push_sections(query, draft: Draft):
     return config
 
 
+def _push_setup(query, draft: Draft):
+    """(action, gripper config, push config, push geometry) of a push draft, or None when the draft failed
+    (a missing config section, no push lane: the reason is on the draft)."""
+    config = _push_sections(query, draft)
+    if config is None:
+        return None
+    geometry = _push_geometry(query, draft)
+    if geometry is None:
+        return None
+    return draft.action, query.config.gripper, config, geometry
+
+
 @sketcher("pre-push")
 def sketch_pre_push(query, draft: Draft) -> None:
     """To the stroke start, ``push.standoff`` behind the box's near face on the push lane, from above; then
     wait there until a belt box crosses the lane (``draft.sync`` re-times the wait)."""
-    action, gripper, config = draft.action, query.config.gripper, _push_sections(query, draft)
-    if config is None:
+    setup = _push_setup(query, draft)
+    if setup is None:
         return
-    geometry = _push_geometry(query, draft)
-    if geometry is None:
-        return
+    action, gripper, config, geometry = setup
     start = transform(level_gripper(geometry.direction), _contact_point(
         query, draft, geometry.arrival, geometry.direction, geometry.half_depth + config.standoff))
     _lift(query, draft, "free", gripper.push_width)
@@ -413,12 +423,10 @@ def sketch_pre_push(query, draft: Draft) -> None:
 def sketch_push(query, draft: Draft) -> None:
     """The stroke: the box, in front of the gripper, pushed along the lane until its centre is on the
     bin's release point (past the belt's edge), where it drops into the bin."""
-    action, gripper, config = draft.action, query.config.gripper, _push_sections(query, draft)
-    if config is None:
+    setup = _push_setup(query, draft)
+    if setup is None:
         return
-    geometry = _push_geometry(query, draft)
-    if geometry is None:
-        return
+    action, gripper, config, geometry = setup
     direction, final, half_depth = geometry.direction, geometry.final, geometry.half_depth
     centre = draft.world.box_pose(action.box, draft.robot.time)[:3, 3]
     ahead = float((centre - draft.tcp[:3, 3]) @ direction)
