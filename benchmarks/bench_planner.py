@@ -1,4 +1,4 @@
-"""Planner wall times on the paper's scenes (issue 6's speed targets).
+"""Planner wall times on the paper's scenes, against the speed targets (docs/benchmarks.md).
 
     .venv/bin/python benchmarks/bench_planner.py [--cases clutter clutter8 conveyor] [--config YAML] [--out DIR]
 

@@ -7,8 +7,8 @@ Ray / Dask cluster), one run folder per point, resumable, collected into one pan
          its parameters, the resolved planner settings and, for a scene file, the file's content)
       -> run_sweep(config, workers=2): every point not complete yet is planned by `run_point` in a
          worker process (spawn, one torch thread) into ``OUT/runs/<name>/`` (``point.json``, the plan's
-         run folder via ``Plan.save``, ``plan.json``, ``error.txt`` on an exception) and marked complete by
-         ``result.json`` (its table row), written atomically and last
+         run folder via `sydebo.records.save_plan`, ``plan.json``, ``error.txt`` on an exception) and
+         marked complete by ``result.json`` (its table row), written atomically and last
       -> collect(config): ``OUT/table.parquet`` and ``OUT/table.csv``, one row per point, in point order
 
 A point that raises, or whose plan is not solved, is complete with its status and error recorded; it

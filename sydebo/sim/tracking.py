@@ -304,7 +304,7 @@ def _held_objects(run: RunData, ref: Reference) -> list[str | None]:
 
 def track_run(directory, config: SimConfig = SimConfig(), scene=None, feedforward: Sequence[bool] = (True, False),
               strict: bool = True) -> dict[bool, TrackingReport]:
-    """Track a recorded run (a folder `sydebo.records.write_run` or ``Plan.save`` wrote) once per
+    """Track a recorded run (a folder `sydebo.records.write_run` or `sydebo.records.save_plan` wrote) once per
     ``feedforward`` setting and write the reports into its folder (``tracking.parquet``/``.csv`` and
     ``tracking.json``, via `sydebo.records.write_tracking`). Returns the reports by ``feedforward``.
 

@@ -8,7 +8,7 @@ and a constraint phi(q, c) = 0 with velocity Jacobian J = [J_arm | J_obj] (objec
     M vdot = F + J^T lambda,       J vdot + Jdot v = -2 alpha J v - alpha^2 phi      (Baumgarte)
 
 so lambda = (J M^-1 J^T)^-1 (gamma - J M^-1 F), gamma = -Jdot v - 2 alpha J v - alpha^2 phi (the
-contact-space inverse inertia of the issue; critically damped drift correction with position and
+contact-space inverse inertia; critically damped drift correction with position and
 velocity terms). lambda is the force the gripper applies to the object, in the constraint's frame;
 the arm feels -lambda through J_arm^T.
 
