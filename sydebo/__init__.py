@@ -9,11 +9,12 @@ The front door (each name is imported on first use, so ``import sydebo`` is fast
     report = sydebo.track(plan)                                # executed on MuJoCo: tracking errors
     run = sydebo.load_run("runs/demo-...")                     # a recorded run folder
 
-The package reads as its pipeline, each layer importing only the ones before it: the model (`robot`,
-`spatial`, `dynamics`, `kinematics`, `ballistics`, `trajectory`) -> `scenes`, `symbolic` -> `to`
-(trajectory optimisation, with its contact modes in `to.contact`) -> `query` (geometric query) ->
-`search` (multi-stage search) -> `planner` -> `sim` (MuJoCo), `records`, `viz` -> `sweep`, `figures`,
-`cli`. Settings are dataclasses loaded by `sydebo.config`; errors derive from `sydebo.errors.SydeboError`.
+The package reads as its pipeline, each layer importing only the ones before it (docs/architecture.md):
+the model (`errors`, `config`, `spatial`, `robot`, `dynamics`, `kinematics`, `ballistics`, `trajectory`)
+-> `scenes`, `symbolic`, `playback` -> `collision` -> `to` (trajectory optimisation, with its contact modes
+in `to.contact`) -> `query` (geometric query) -> `search` (multi-stage search) -> `planner` -> `sim`
+(MuJoCo), `records`, `viz` -> `sweep`, `figures`, `cli`. Settings are dataclasses loaded by
+`sydebo.config`; errors derive from `sydebo.errors.SydeboError`.
 """
 
 from __future__ import annotations

@@ -45,6 +45,7 @@ from typing import Mapping, NamedTuple, Sequence
 
 import torch
 
+from .errors import SydeboError
 from .kinematics import body_poses, frame_pose
 from .robot import RobotModel, RobotModelError, load_robot, urdf_shapes
 from .scenes import Scene
@@ -63,7 +64,7 @@ CHUNK = 65536
 CONTACT_TOLERANCE = 0.01
 
 
-class CollisionError(ValueError):
+class CollisionError(SydeboError):
     """Collision geometry or input that cannot be used: missing or non-positive geometry, a bad margin, ..."""
 
 

@@ -19,6 +19,7 @@ import torch
 import yaml
 from pyperplan.task import Task
 
+from sydebo.errors import ConfigError
 from sydebo.search import (
     EdgeCost,
     Frontier,
@@ -429,10 +430,10 @@ def test_a_broken_cost_function_is_reported(fig4):
 def test_config_round_trips_through_yaml():
     text = yaml.safe_dump(CONFIG.to_dict())
     assert SearchConfig.from_dict(yaml.safe_load(text)) == CONFIG
-    with pytest.raises(ValueError, match="unknown search config keys"):
+    with pytest.raises(ConfigError, match=r"depth: unknown key \['depth'\]"):
         SearchConfig.from_dict({"depth": 3})
     for bad in ({"order": "cheapest"}, {"n_solutions": 0}, {"node_budget": 0}, {"action_costs": {"grasp-top": -1}}):
-        with pytest.raises(ValueError, match=next(iter(bad))):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
             SearchConfig(**bad)
 
 
