@@ -100,13 +100,15 @@ def cmd_track(args: argparse.Namespace) -> int:
     """Exit status 0: every segment followed (with feed-forward, or PD only where that is all that
     ran); 1: some segment not followed (listed); 2: the run folder or the options are unusable."""
     from .records import TRACKING_CSV, TRACKING_FILE, TRACKING_JSON, RunRecordError
-    from .sim import SimConfig, SimError, track_run
+    from .sim import Disturbance, SimConfig, SimError, track_run
 
     settings = [f for f, skip in ((True, args.no_feedforward), (False, args.no_pd)) if not skip]
     try:
         config = SimConfig(joint_damping=args.joint_damping, integrator=args.integrator,
                            payload_model=not args.no_payload_model)
-        reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only)
+        disturbance = Disturbance.load(args.disturbance) if args.disturbance else None
+        reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only,
+                            disturbance=disturbance)
     except (RunRecordError, SimError) as error:
         print(f"track: {error}", file=sys.stderr)
         return 2
@@ -124,6 +126,12 @@ def cmd_track(args: argparse.Namespace) -> int:
         for row in report.segments[~report.segments["followed"]].itertuples(index=False):
             print(f"not followed ({'PD + feed-forward' if feedforward else 'PD only'}): segment {row.segment} "
                   f"{row.action}: {row.reason}")
+    for feedforward, report in reports.items():
+        if report.outcome is not None:
+            print(f"outcome ({'PD + feed-forward' if feedforward else 'PD only'}): "
+                  f"{'success' if report.outcome.success else 'failed'}")
+            for line in report.outcome.failures():
+                print(f"  {line}")
     folder = Path(args.run_dir).resolve()
     print(f"written {', '.join(str(folder / name) for name in (TRACKING_FILE, TRACKING_CSV, TRACKING_JSON))}")
     return 0 if first.followed else 1
@@ -178,6 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="MuJoCo integrator (default euler)")
     tracker.add_argument("--no-payload-model", action="store_true",
                          help="leave the held box out of the controller's model (its weight becomes a disturbance)")
+    tracker.add_argument("--disturbance", metavar="YAML",
+                         help="the true world against the run's scene (sydebo.sim.Disturbance fields)")
     tracker.add_argument("--mcap-only", action="store_true",
                          help="accept a folder with run.mcap but no summary.parquet or replay.html")
     tracker.set_defaults(handler=cmd_track)

@@ -1,16 +1,29 @@
-"""Execution on an independent physics simulator (MuJoCo): the plant and plan tracking.
+"""Execution on an independent physics simulator (MuJoCo): the plant, stepwise simulation, plan
+tracking, disturbances and the outcome of an execution.
 
-* `plant`: the MuJoCo model of the robot and the scene (`build_model`, `SimModel`, `SimConfig`), the
-  controller's own model (`ControllerModel`) and MuJoCo helpers (`free_acceleration`).
+* `plant`: the MuJoCo model of the robot and the scene in a disturbed world (`build_model`, `SimModel`,
+  `SimConfig`), the controller's own model (`ControllerModel`) and MuJoCo helpers (`free_acceleration`).
+* `disturbance`: how the true world differs from the planner's scene (`Disturbance`) and what an
+  executor observes of it (`BoxObserver`).
+* `simulation`: the plant driven step by step -- command, step, observe (`Simulation`, `SimState`).
 * `tracking`: a plan executed at 1 kHz with inverse-dynamics PD (with and without the plan's
-  feed-forward), its joint and fingertip errors per segment (`track`, `TrackingReport`, `track_run`).
+  feed-forward), its joint and fingertip errors per segment and its outcome (`track`, `TrackingReport`,
+  `track_run`).
+* `outcome`: the task's goals, the boxes and the robot's contacts judged on the simulated world
+  (`Outcome`, `evaluate_outcome`).
 
-The MuJoCo layer does not load the optimiser: nothing here imports `sydebo.to`. See docs/sim.md.
+The MuJoCo layer does not load the optimiser, the planner or the search. See docs/sim.md.
 """
 
-from .plant import (BELT_MASS, FINGERTIPS, HAND, ControllerModel, SimConfig, SimError, SimModel, build_model,
+from .disturbance import BoxObserver, Disturbance, DisturbanceError
+from .errors import SimError
+from .outcome import Outcome, check_goals, evaluate_outcome, goal_holds
+from .plant import (BELT_MASS, BIN_WALL_THICKNESS, FINGERTIPS, HAND, ControllerModel, SimConfig, SimModel, build_model,
                     free_acceleration)
+from .simulation import Contact, GraspAttempt, SimState, Simulation, StepResult
 from .tracking import Reference, TrackingReport, reference, track, track_run
 
-__all__ = ["BELT_MASS", "ControllerModel", "FINGERTIPS", "HAND", "Reference", "SimConfig", "SimError", "SimModel",
-           "TrackingReport", "build_model", "free_acceleration", "reference", "track", "track_run"]
+__all__ = ["BELT_MASS", "BIN_WALL_THICKNESS", "BoxObserver", "Contact", "ControllerModel", "Disturbance",
+           "DisturbanceError", "FINGERTIPS", "GraspAttempt", "HAND", "Outcome", "Reference", "SimConfig", "SimError",
+           "SimModel", "SimState", "Simulation", "StepResult", "TrackingReport", "build_model", "check_goals",
+           "evaluate_outcome", "free_acceleration", "goal_holds", "reference", "track", "track_run"]

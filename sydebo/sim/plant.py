@@ -2,12 +2,21 @@
 
 The plant is built from the same URDF as the planning model (``data/robots/iiwa7.urdf``: IIWA7 and the
 WSG-50 gripper, whose fingers are rigid links at their URDF pose) with `mujoco.MjSpec`, placed at the
-scene's robot base pose, plus the scene: tables, bins and the belt as static geometry (the belt as a
-very heavy body on a slide joint moving at the belt velocity, as in the authors' Drake station), and
-every box as a free body whose mass is the box catalogue's (`sydebo.scenes.box_body`). Each box has a
-weld to the last link, off until a hold switches it on (`sydebo.sim.tracking`). A held box does not
-collide with the robot. Contacts of the robot with itself are off (the collision spheres overlap at
-the joints); robot-scene, box-scene and box-box contacts are on.
+scene's robot base pose, plus the scene: a floor at z = 0, tables and bins as static geometry, the belt
+as a body on a slide joint whose motion is prescribed (`SimModel.belt_travel`: the simulation sets its
+position and velocity before every step), and every box as a free body whose mass is the box
+catalogue's (`sydebo.scenes.box_body`). Each box has a weld to the last link, off until a hold switches
+it on (`sydebo.sim.simulation`). A held box does not collide with the robot. Contacts of the robot
+with itself are off (the collision spheres overlap at the joints); robot-scene, box-scene and box-box
+contacts are on. Every geom has a name: the robot's ``<link>_collision_<k>`` (the URDF link it belongs
+to, e.g. ``wsg_50_finger_left_collision_0``), the boxes' ``<box>_geom``, the tables' and bins' their
+scene names (``bin_0_wall_x+``), ``belt_surface`` and ``floor``.
+
+**Disturbances** (`sydebo.sim.Disturbance`): the plant is the true world. Belt speed scale and delay
+set the belt's prescribed motion; box offsets move the boxes' start poses against the scene's (an
+offset that would make its box overlap another box, or leave its support, is scaled back along itself
+until it does not: `start_boxes`); the mass scale multiplies every box's mass and inertia; the joint
+damping is the disturbance's (the controller's model keeps `SimConfig.joint_damping`'s).
 
 **Joint damping.** The URDF gives every joint viscous damping 0.5 N m s/rad, which MuJoCo applies and
 the planning model (`sydebo.dynamics`) does not. By default (``joint_damping="zero"``) the plant's
@@ -28,17 +37,20 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..robot import RobotModel, load_robot
-from ..scenes import FALLBACK_BOX_DENSITY, box_body
+from ..scenes import FALLBACK_BOX_DENSITY, Box, Scene, box_body
 from ..spatial import yaw_quaternion
+from .disturbance import Disturbance
+from .errors import SimError
 
 FINGERTIPS = ("wsg_fingertip_left", "wsg_fingertip_right")
 ROBOT_BIT, STATIC_BIT, BOX_BIT = 1, 2, 4
-BELT_MASS = 5.35e10  # kg, the authors' station (notes §4.6)
+# kg: enough that no box's reaction moves the belt noticeably within one step (its motion is reset to
+# the prescribed one before every step). Not the authors' 5.35e10 kg (notes §4.6): MuJoCo scales its
+# solver's tolerance by the mean diagonal inertia, and with that mass the solver stopped at once, with
+# every box frozen (zero velocity) on the moving belt.
+BELT_MASS = 100.0
+BIN_WALL_THICKNESS = 0.01  # m: the bins' walls and bottom
 HAND = "iiwa_link_7"  # the last link; the gripper is fused into it, held boxes are welded to it
-
-
-class SimError(ValueError):
-    """A plan or configuration the simulator cannot run (no segments, unknown scene, bad option)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +60,8 @@ class SimConfig:
     timestep: float = 1e-3  # s: plant and controller rate (1 kHz)
     kp: float = 100.0
     kd: float = 20.0
-    joint_damping: str = "zero"  # "zero": plant without the URDF damping; "urdf": kept and compensated
+    joint_damping: str = "zero"  # "zero": no URDF damping; "urdf": in the controller's model, compensated, and
+    # in the plant unless a `Disturbance` says otherwise
     torque_limits: Sequence[float] | None = None  # N m per joint; None: the URDF effort limits
     integrator: str = "euler"  # MuJoCo integrator: "euler", "implicitfast" or "rk4"
     reference_acceleration: str = "dynamics"  # with feed-forward: "dynamics" (plan torques) or "spline"
@@ -58,6 +71,7 @@ class SimConfig:
     box_density_fallback: float = FALLBACK_BOX_DENSITY  # kg/m^3 for boxes whose size matches none of the notes' boxes
     payload_model: bool = True  # the controller's model carries the held box (False: its weight is a disturbance)
     grasp_tolerance: float = 0.01  # m: a hold welds its box only if the gripper's centre is this close to inside it
+    settle_time: float = 1.0  # s: after a plan, the world runs on this long (arm holding, boxes let go) before it is judged
 
     def __post_init__(self):
         if self.joint_damping not in ("zero", "urdf"):
@@ -68,11 +82,14 @@ class SimConfig:
             raise SimError(f"reference_acceleration must be 'dynamics' or 'spline', got {self.reference_acceleration!r}")
         if not self.timestep > 0:
             raise SimError("timestep must be positive")
+        if not self.settle_time >= 0:
+            raise SimError("settle_time must be >= 0")
 
 
 @dataclasses.dataclass
 class SimModel:
-    """A compiled MuJoCo model with the index bookkeeping `track` needs."""
+    """A compiled MuJoCo model with the index bookkeeping the simulation needs, and the true world it
+    was built for (the disturbance applied)."""
 
     model: Any  # mujoco.MjModel
     robot: RobotModel
@@ -80,17 +97,51 @@ class SimModel:
     dofs: np.ndarray  # dof addresses of the 7 arm joints
     hand_body: int  # body the gripper is fused into (welds attach here)
     boxes: dict[str, dict[str, int]]  # name -> {"body", "qpos", "dof", "eq", "geom"}
+    belt_qpos: int | None  # the belt slide joint's qpos and dof addresses (None: no belt)
     belt_qvel: int | None
-    belt_speed: float
+    belt_velocity: np.ndarray  # [3] m/s world velocity of the belt once it runs (the disturbance's scale applied)
+    belt_delay: float  # s: the belt stands still until then
+    belt_boxes: tuple[str, ...]  # the boxes that start on the belt
+    start_boxes: dict[str, Box]  # the boxes as they really start (the scene's, moved by the applied offsets)
+    box_offsets: dict[str, tuple[float, float, float]]  # (dx, dy, dyaw) applied per box, after clipping
+    robot_geoms: np.ndarray  # bool per geom: part of the robot
+    disturbance: Disturbance
     base_position: np.ndarray
     base_yaw: float
     fingertip_sites: tuple[int, ...]
     tcp_site: int
     torque_limits: np.ndarray
 
+    def belt_travel(self, t: float) -> tuple[float, float]:
+        """How far (m, along its direction) the belt has run at time ``t`` and its speed (m/s) then."""
+        speed = float(np.linalg.norm(self.belt_velocity))
+        running = max(0.0, t - self.belt_delay)
+        return speed * running, speed if t >= self.belt_delay else 0.0
 
-def _robot_spec(robot: RobotModel, config: SimConfig):
-    """The robot's `mujoco.MjSpec` from its URDF with the config's options (shared by plant and controller)."""
+    def free_box_position(self, name: str, t: float) -> np.ndarray:
+        """Where box ``name``'s centre is at ``t`` if nothing touches it: its true start, carried by the
+        belt if it starts on it."""
+        position = np.array(self.start_boxes[name].position, dtype=float)
+        if name in self.belt_boxes:
+            speed = np.linalg.norm(self.belt_velocity)
+            if speed > 0:
+                position += self.belt_velocity / speed * self.belt_travel(t)[0]
+        return position
+
+    def geom_name(self, geom: int) -> str:
+        import mujoco
+
+        return mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, geom)
+
+
+def box_geom_name(box: str) -> str:
+    """The plant's name of a box's geom."""
+    return f"{box}_geom"
+
+
+def _robot_spec(robot: RobotModel, config: SimConfig, joint_damping: str):
+    """The robot's `mujoco.MjSpec` from its URDF with the config's options (shared by plant and
+    controller), ``joint_damping`` ``"zero"`` or ``"urdf"``, its geoms named after their links."""
     import mujoco
 
     spec = mujoco.MjSpec.from_file(robot.urdf_path)
@@ -100,13 +151,50 @@ def _robot_spec(robot: RobotModel, config: SimConfig):
                               "rk4": mujoco.mjtIntegrator.mjINT_RK4}[config.integrator]
     spec.option.gravity = robot.gravity.tolist()
     for joint in spec.joints:
-        if config.joint_damping == "zero":
+        if joint_damping == "zero":
             joint.damping = [0.0, 0.0, 0.0]
         joint.armature = 0.0
         joint.frictionloss = 0.0
-    for geom in spec.geoms:
-        geom.contype, geom.conaffinity = ROBOT_BIT, 0
+    for body in spec.bodies:
+        for k, geom in enumerate(body.geoms):
+            geom.name = f"{body.name}_collision_{k}"
+            geom.contype, geom.conaffinity = ROBOT_BIT, 0
     return spec
+
+
+def start_boxes(scene: Scene, disturbance: Disturbance) -> tuple[dict[str, Box], dict[str, tuple[float, float, float]]]:
+    """The boxes as they start in the true world, and the offsets applied. Boxes are placed in scene
+    order, each with its offset (dx, dy, dyaw) scaled back along itself (bisection) just enough that
+    it overlaps no box placed before it nor any box still to come at its scene pose, and its centre
+    stays over its support; so no box starts interpenetrating another or off its table or belt."""
+    placed = {box.name: box for box in scene.boxes}
+    applied = {}
+    for box in scene.boxes:
+        offset = np.array(disturbance.box_offsets.get(box.name, (0.0, 0.0, 0.0)))
+        if not offset.any():
+            continue
+        support = scene.support_of(box)
+
+        def moved(fraction: float) -> Box:
+            dx, dy, dyaw = fraction * offset
+            x, y, z = box.position
+            return dataclasses.replace(box, position=(x + dx, y + dy, z), yaw=box.yaw + dyaw)
+
+        def clear(candidate: Box) -> bool:
+            solid = candidate.solid()
+            return support.contains_xy(candidate.position[:2]) and not any(
+                solid.overlaps(other.solid()) for name, other in placed.items() if name != box.name)
+
+        fraction = 1.0
+        if not clear(moved(1.0)):
+            low, high = 0.0, 1.0  # the scene's pose (fraction 0) is clear
+            for _ in range(30):
+                middle = (low + high) / 2
+                low, high = (middle, high) if clear(moved(middle)) else (low, middle)
+            fraction = low
+        placed[box.name] = moved(fraction)
+        applied[box.name] = tuple(float(v) for v in fraction * offset)
+    return placed, applied
 
 
 def _arm_indices(model, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
@@ -119,12 +207,18 @@ def _arm_indices(model, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return model.jnt_qposadr[arm].astype(int), model.jnt_dofadr[arm].astype(int)
 
 
-def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel | None = None) -> SimModel:
-    """The MuJoCo plant for ``scene`` (a `sydebo.scenes.Scene`, or None for the robot alone)."""
+def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel | None = None,
+                disturbance: Disturbance | None = None) -> SimModel:
+    """The MuJoCo plant for ``scene`` (a `sydebo.scenes.Scene`, or None for the robot alone) in the
+    world ``disturbance`` describes (None: the scene as it is, joint damping as ``config`` says)."""
     import mujoco
 
     robot = robot or load_robot("iiwa7")
-    spec = _robot_spec(robot, config)
+    if disturbance is None:
+        disturbance = Disturbance(joint_damping=config.joint_damping)
+    if scene is not None:
+        disturbance.check_scene(scene)
+    spec = _robot_spec(robot, config, disturbance.joint_damping)
     if not config.contacts:
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     base = spec.body("iiwa_link_0")
@@ -136,9 +230,12 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
         spec.body(name).add_site(name=name, pos=[0, 0, 0])
 
     boxes: dict[str, dict[str, int]] = {}
-    belt_speed = 0.0
+    belt_velocity, belt_boxes = np.zeros(3), ()
+    starts, applied = start_boxes(scene, disturbance) if scene is not None else ({}, {})
     if scene is not None:
         world = spec.worldbody
+        world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1], rgba=[0.8, 0.8, 0.8, 1],
+                       contype=STATIC_BIT, conaffinity=ROBOT_BIT | BOX_BIT)
 
         def slab(body, name, centre, size, top, thickness, yaw, rgba):
             body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -151,9 +248,10 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
                  [0.6, 0.45, 0.3, 1])
         if scene.belt is not None:
             belt = scene.belt
-            velocity = np.array(belt.velocity, dtype=float)
-            belt_speed = float(np.linalg.norm(velocity))
-            axis = velocity / belt_speed if belt_speed > 0 else np.array([0.0, 1.0, 0.0])
+            belt_velocity = disturbance.belt_speed_scale * np.array(belt.velocity, dtype=float)
+            belt_boxes = tuple(box.name for box in scene.boxes if scene.support_of(box) is belt)
+            speed = float(np.linalg.norm(belt.velocity))
+            axis = np.array(belt.velocity, dtype=float) / speed if speed > 0 else np.array([0.0, 1.0, 0.0])
             body = world.add_body(name="belt", pos=[0, 0, 0])
             body.add_joint(name="belt_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis.tolist(), damping=[0, 0, 0])
             slab(body, "belt_surface", belt.centre, belt.size, belt.top_z, belt.thickness, belt.yaw, [0.2, 0.2, 0.2, 1])
@@ -161,7 +259,7 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
             body.inertia = [BELT_MASS] * 3
             body.explicitinertial = True
         for bin_ in scene.bins:
-            wall = 0.01
+            wall = BIN_WALL_THICKNESS
             depth, width, height = bin_.size
             body = world.add_body(name=bin_.name, pos=[bin_.centre[0], bin_.centre[1], bin_.bottom_z],
                                   quat=yaw_quaternion(bin_.yaw))
@@ -173,11 +271,11 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
             for part, (pos, half) in parts.items():
                 body.add_geom(name=f"{bin_.name}_{part}", type=mujoco.mjtGeom.mjGEOM_BOX, size=half, pos=pos,
                               rgba=[0.5, 0.5, 0.55, 1], contype=STATIC_BIT, conaffinity=ROBOT_BIT | BOX_BIT)
-        for box in scene.boxes:
+        for box in starts.values():
             body = world.add_body(name=box.name, pos=list(box.position), quat=yaw_quaternion(box.yaw))
             body.add_freejoint(name=f"{box.name}_free")
-            body.add_geom(name=f"{box.name}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in box.size],
-                          mass=box_body(box.size, config.box_density_fallback).mass,
+            body.add_geom(name=box_geom_name(box.name), type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in box.size],
+                          mass=box_body(box.size, config.box_density_fallback).mass * disturbance.box_mass_scale,
                           rgba=[0.8, 0.1, 0.1, 1] if box.colour == "red" else [0.1, 0.1, 0.1, 1],
                           contype=BOX_BIT, conaffinity=ROBOT_BIT | STATIC_BIT | BOX_BIT, friction=[1.0, 0.005, 0.0001])
             eq = spec.add_equality(name=f"hold_{box.name}", type=mujoco.mjtEq.mjEQ_WELD,
@@ -191,12 +289,12 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
 
     qpos, dofs = _arm_indices(model, robot)
-    for name, _ in [(b.name, b) for b in (scene.boxes if scene is not None else ())]:
+    for name in starts:
         j = jid(f"{name}_free")
         boxes[name] = {"body": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name),
                        "qpos": int(model.jnt_qposadr[j]), "dof": int(model.jnt_dofadr[j]),
                        "eq": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, f"hold_{name}"),
-                       "geom": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{name}_geom")}
+                       "geom": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, box_geom_name(name))}
     belt_joint = jid("belt_slide") if scene is not None and scene.belt is not None else -1
     limits = robot.effort_limit.numpy() if config.torque_limits is None else np.asarray(config.torque_limits, float)
     if limits.shape != (robot.nq,) or np.any(limits <= 0):
@@ -204,8 +302,11 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
     return SimModel(
         model=model, robot=robot, qpos=qpos, dofs=dofs,
         hand_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, HAND), boxes=boxes,
-        belt_qvel=int(model.jnt_dofadr[belt_joint]) if belt_joint >= 0 else None, belt_speed=belt_speed,
-        base_position=base_position, base_yaw=base_yaw,
+        belt_qpos=int(model.jnt_qposadr[belt_joint]) if belt_joint >= 0 else None,
+        belt_qvel=int(model.jnt_dofadr[belt_joint]) if belt_joint >= 0 else None,
+        belt_velocity=belt_velocity, belt_delay=disturbance.belt_delay, belt_boxes=belt_boxes,
+        start_boxes=starts, box_offsets=applied, robot_geoms=(model.geom_contype & ROBOT_BIT) > 0,
+        disturbance=disturbance, base_position=base_position, base_yaw=base_yaw,
         fingertip_sites=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in FINGERTIPS),
         tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, robot.tcp_frame),
         torque_limits=limits)
@@ -221,7 +322,7 @@ class ControllerModel:
         import mujoco
 
         robot = robot or load_robot("iiwa7")
-        spec = _robot_spec(robot, config)
+        spec = _robot_spec(robot, config, config.joint_damping)
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         spec.compiler.fusestatic = False  # keep the payload a body of its own
         if config.integrator != "rk4":  # invert the plant's step, whose joint damping is implicit

@@ -1,31 +1,26 @@
-"""Tracking: a plan executed on the MuJoCo plant (`sydebo.sim.plant`) at 1 kHz, and its errors.
+"""Tracking: a plan executed on the MuJoCo plant at 1 kHz (`sydebo.sim.simulation`), its errors and outcome.
 
-A held box is welded to the last link for the segments whose ``held_object`` names it (and through a
-wait between two segments that both hold it): the weld is switched on at the pose the box has when the
-hold starts -- only if the gripper's centre (the robot's TCP frame) is then inside the box, within
-``grasp_tolerance``; otherwise the segment is reported as not grasped and nothing is welded -- and off
-when it ends, so a thrown box flies off with the hand's velocity. Each 1 ms step is one
-`mujoco.mj_step` with the controller's torque held over it (so ``"rk4"`` is really RK4).
+`track` samples the plan at the simulator's steps (`reference`) and commands it step by step into a
+`Simulation` (the controller, the grasp rule, the belt and the contacts are described there). The box
+held at a step is its segment's ``held_object`` (and, through a wait between two segments that both
+hold it, that box), so a hold welds its box when it starts and lets it go when it ends: a thrown box
+flies off with the hand's velocity.
 
-**Controller** (the paper's, notes §7.4): joint-level PD in inverse-dynamics form at every 1 ms step,
-``tau = M(q) (qdd_ref + kp (q_ref - q) + kd (qd_ref - qd)) + b(q, qd)`` with kp = 100, kd = 20, where
-M and b come from the controller's own MuJoCo model (`ControllerModel`: the same URDF without the
-scene) **plus the held box**: while a box is welded, the controller's model carries a payload body
-with the box's mass, inertia and pose in the hand (``SimConfig.payload_model``; False leaves it out,
-so the box's weight is a disturbance the PD rejects only in part). The feed-forward enters as an
-acceleration: ``feedforward=True`` takes qdd_ref from the plan's torques, the acceleration the
-planning model (`sydebo.dynamics.forward_dynamics`) gives them at the reference state -- with the held
-box merged into the arm for the pieces the planner optimised that way (``info["pieces"][i]
-["payload"]``), so the plan's torques carry the box -- (``SimConfig.reference_acceleration =
-"spline"`` takes the interpolant's second derivative instead); ``feedforward=False`` is PD only
-(qdd_ref = 0, gravity, Coriolis and the payload still compensated). The reference q_ref, qd_ref is
-the cubic Hermite interpolant of the plan's knots. Torques are clipped at the URDF effort limits; a
-segment that needs more is reported (per segment: ``saturated_fraction``, ``max_torque_ratio``,
-``followed``, ``reason``).
+**Reference.** q_ref, qd_ref are the cubic Hermite interpolant of the plan's knots; between segments
+(a wait) the last state is held. The feed-forward enters as an acceleration: ``feedforward=True``
+takes it from the plan's torques, the acceleration the planning model
+(`sydebo.dynamics.forward_dynamics`) gives them at the reference state -- with the held box merged
+into the arm for the pieces the planner optimised that way (``info["pieces"][i]["payload"]``), so the
+plan's torques carry the box -- (``SimConfig.reference_acceleration = "spline"`` takes the
+interpolant's second derivative instead); ``feedforward=False`` is PD only (zero feed-forward;
+gravity, Coriolis and the payload still compensated by the controller's model).
 
-Errors are commanded minus simulated: joint errors, and fingertip (Cartesian) errors, the distance
-between commanded and simulated position of each WSG fingertip frame (``wsg_fingertip_left/right``),
-the larger of the two at each step.
+**Report.** Errors are commanded minus simulated: joint errors, and fingertip (Cartesian) errors, the
+distance between commanded and simulated position of each WSG fingertip frame
+(``wsg_fingertip_left/right``), the larger of the two at each step; per segment also the torque
+saturation and whether it was followed, with the reason when not. With a scene, the world then runs on
+for ``SimConfig.settle_time`` (the arm holding its last pose, every box let go) and the report's
+``outcome`` (`sydebo.sim.outcome`) judges the execution on the simulated state.
 """
 
 from __future__ import annotations
@@ -38,10 +33,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from ..robot import RobotModel
+from ..robot import RobotModel, load_robot
 from ..trajectory import RunData, as_rundata
-from .plant import (BOX_BIT, FINGERTIPS, ROBOT_BIT, STATIC_BIT, ControllerModel, SimConfig, SimError, SimModel,
-                    outside_box, relative_pose, weld_here, build_model)
+from .disturbance import Disturbance
+from .errors import SimError
+from .outcome import Outcome, evaluate_outcome
+from .plant import FINGERTIPS, SimConfig, SimModel
+from .simulation import Simulation
 
 
 # ------------------------------------------------------------------------------------------------
@@ -141,6 +139,7 @@ class TrackingReport:
     fingertip: np.ndarray  # [K, 2, 3] simulated (MuJoCo sites)
     box_positions: dict[str, np.ndarray]  # name -> [K, 3] simulated box centres
     config: SimConfig
+    outcome: Outcome | None = None  # the execution judged on the simulated world (None: no scene)
 
     @property
     def followed(self) -> bool:
@@ -174,88 +173,56 @@ def _world_from_base(sim: SimModel, points: np.ndarray) -> np.ndarray:
     return points @ rotation.T + sim.base_position
 
 
-def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: SimConfig = SimConfig()) -> TrackingReport:
+def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: SimConfig = SimConfig(),
+          disturbance: Disturbance | None = None) -> TrackingReport:
     """Execute a plan (`RunData` or the planner's ``Plan``) on the MuJoCo plant; see the module docstring.
 
     ``scene``: a `Scene`, a scene name or path, None (the run's own scene if it names one, else the
-    robot alone) or False (the robot alone, whatever the run says).
+    robot alone) or False (the robot alone, whatever the run says). ``disturbance``: the true world
+    against that scene (None: the scene as it is). With a scene, the world then runs on for
+    ``config.settle_time`` with every box let go and the report's ``outcome`` judges the result.
     """
-    import mujoco
-
     from ..kinematics import frame_pose
 
     run = as_rundata(plan_or_rundata)
     if not run.segments:
         raise SimError("the plan has no segments to track")
     scene_obj = _resolve_scene(run, scene)
-    sim = build_model(scene_obj, config)
-    model, robot = sim.model, sim.robot
-    for segment in run.segments:
-        if segment.held_object is not None and segment.held_object not in sim.boxes and scene_obj is not None:
-            raise SimError(f"segment {segment.action!r} holds {segment.held_object!r}, which the scene lacks")
+    if scene_obj is not None:
+        names = {box.name for box in scene_obj.boxes}
+        for segment in run.segments:
+            if segment.held_object is not None and segment.held_object not in names:
+                raise SimError(f"segment {segment.action!r} holds {segment.held_object!r}, which the scene lacks")
+    robot = load_robot("iiwa7")
     ref = reference(run, config.timestep, robot)
     qdd_ff = (ref.qdd_dynamics if config.reference_acceleration == "dynamics" else ref.qdd_spline) if feedforward \
         else np.zeros_like(ref.q)
-
-    data = mujoco.MjData(model)
-    data.qpos[sim.qpos] = ref.q[0]
-    data.qvel[sim.dofs] = ref.qd[0]
-    if sim.belt_qvel is not None:
-        data.qvel[sim.belt_qvel] = sim.belt_speed
-    mujoco.mj_forward(model, data)
+    simulation = Simulation(scene_obj, config, disturbance, robot, q0=ref.q[0], qd0=ref.qd[0], t0=ref.t[0])
+    sim = simulation.plant
 
     count = ref.t.size
     q_log, tau_log = np.empty((count, 7)), np.empty((count, 7))
     tips = np.empty((count, 2, 3))
     box_log = {name: np.empty((count, 3)) for name in sim.boxes}
     raw_ratio = np.empty(count)
-    saturated = np.zeros(count, dtype=bool)
-    controller = ControllerModel(config, robot)
-    limits = sim.torque_limits
     held_at = _held_objects(run, ref) if sim.boxes else [None] * count
-    held_now: str | None = None  # the box the plan holds now ...
-    welded: str | None = None  # ... and the box the gripper really holds (None when the grasp missed it)
     missed: dict[int, str] = {}  # segment -> why its box was not grasped
     for i in range(count):
-        mujoco.mj_kinematics(model, data)  # poses at the current state (mj_step leaves the previous ones)
-        held = held_at[i]
-        if held != held_now:
-            if welded is not None:
-                box = sim.boxes[welded]
-                data.eq_active[box["eq"]] = 0
-                model.geom_conaffinity[box["geom"]] = ROBOT_BIT | STATIC_BIT | BOX_BIT
-                controller.release()
-                welded = None
-            if held is not None:
-                box = sim.boxes[held]
-                outside = outside_box(model, data, box, sim.tcp_site)
-                if outside > config.grasp_tolerance:
-                    missed.setdefault(int(ref.segment[i]), f"{held} not grasped: the gripper's centre is {outside:.3g} m "
-                                                          f"outside it when the hold starts")
-                else:
-                    weld_here(model, data, box["eq"], box["body"], sim.hand_body)
-                    data.eq_active[box["eq"]] = 1
-                    model.geom_conaffinity[box["geom"]] = STATIC_BIT | BOX_BIT
-                    if config.payload_model:
-                        b = box["body"]
-                        controller.hold(model.body_mass[b], model.body_inertia[b], model.body_ipos[b],
-                                        model.body_iquat[b], *relative_pose(data, b, sim.hand_body))
-                    welded = held
-            held_now = held
-        q, qd = data.qpos[sim.qpos], data.qvel[sim.dofs]
-        q_log[i] = q
-        tips[i] = data.site_xpos[list(sim.fingertip_sites)]
-        for name, box in sim.boxes.items():
-            box_log[name][i] = data.qpos[box["qpos"]: box["qpos"] + 3]
-        tau = controller.inverse_dynamics(q, qd, qdd_ff[i] + config.kp * (ref.q[i] - q) + config.kd * (ref.qd[i] - qd))
-        raw_ratio[i] = float(np.max(np.abs(tau) / limits))
-        clipped = np.clip(tau, -limits, limits)
-        saturated[i] = raw_ratio[i] > 1.0
-        tau_log[i] = clipped
-        data.qfrc_applied[:] = 0.0
-        data.qfrc_applied[sim.dofs] = clipped
-        mujoco.mj_step(model, data)  # the whole step (mj_step1/mj_step2 would fall back to Euler for RK4)
-
+        attempt = simulation.command(ref.q[i], ref.qd[i], qdd_ff[i], held_at[i])
+        if attempt is not None and not attempt.grasped:
+            missed.setdefault(int(ref.segment[i]), attempt.reason())
+        q_log[i] = simulation.data.qpos[sim.qpos]
+        tips[i] = simulation.fingertip_positions()
+        for name, position in simulation.box_positions().items():
+            box_log[name][i] = position
+        applied = simulation.step()
+        raw_ratio[i], tau_log[i] = applied.torque_ratio, applied.tau
+    saturated = raw_ratio > 1.0
+    outcome = None
+    if scene_obj is not None:
+        simulation.hold_still(config.settle_time)
+        outcome = evaluate_outcome(run, scene_obj, simulation.state(), simulation.contact_log(),
+                                   sim.free_box_position)
     with torch.no_grad():
         q_ref_t = torch.from_numpy(ref.q)
         tips_ref = np.stack([frame_pose(robot, q_ref_t, name)[:, :3, 3].numpy() for name in FINGERTIPS], 1)
@@ -286,27 +253,48 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
         feedforward=bool(feedforward), fingertip_error_mean=float(tip_error.mean()),
         fingertip_error_max=float(tip_error.max()), joint_error_max=float(joint_error.max()),
         segments=pd.DataFrame(rows), t=ref.t, q_ref=ref.q, q=q_log, tau=tau_log, fingertip_ref=tips_ref,
-        fingertip=tips, box_positions=box_log, config=config)
+        fingertip=tips, box_positions=box_log, config=config, outcome=outcome)
+
+
+CARRYING_MODES = ("hold", "throw")  # the planner's piece modes that carry the held box
+
+
+def hold_end(segment) -> float:
+    """When a segment holding a box lets it go: at the end of its last carrying piece (``info["pieces"]``
+    of mode hold or throw) when free pieces follow it -- a throw's follow-through after the swing --,
+    else at the segment's end."""
+    pieces = segment.info.get("pieces", [])
+    knot, end = 0, None
+    for piece in pieces:
+        knot += piece["N"]
+        if piece.get("mode") in CARRYING_MODES:
+            end = knot
+    return segment.t_end if end is None else float(segment.t[end])
 
 
 def _held_objects(run: RunData, ref: Reference) -> list[str | None]:
-    """The box the plan holds at each step: its segment's ``held_object``; in a wait between two
-    segments, the box both of them hold (None otherwise)."""
+    """The box the plan holds at each step: its segment's ``held_object`` until the segment lets it go
+    (`hold_end`); in a wait between two segments, the box both of them hold (None otherwise)."""
     held = [s.held_object for s in run.segments]
+    ends = [hold_end(s) for s in run.segments]
+    ends = [end if end < s.t_end else math.inf for s, end in zip(run.segments, ends)]  # let go mid-segment
     out = []
-    for segment, waiting in zip(ref.segment.tolist(), ref.waiting.tolist()):
+    for t, segment, waiting in zip(ref.t.tolist(), ref.segment.tolist(), ref.waiting.tolist()):
         box = held[segment]
         if waiting and (segment + 1 >= len(held) or held[segment + 1] != box):
+            box = None
+        if not waiting and t >= ends[segment]:
             box = None
         out.append(box)
     return out
 
 
 def track_run(directory, config: SimConfig = SimConfig(), scene=None, feedforward: Sequence[bool] = (True, False),
-              strict: bool = True) -> dict[bool, TrackingReport]:
+              strict: bool = True, disturbance: Disturbance | None = None) -> dict[bool, TrackingReport]:
     """Track a recorded run (a folder `sydebo.records.write_run` or ``Plan.save`` wrote) once per
     ``feedforward`` setting and write the reports into its folder (``tracking.parquet``/``.csv`` and
-    ``tracking.json``, via `sydebo.records.write_tracking`). Returns the reports by ``feedforward``.
+    ``tracking.json``, via `sydebo.records.write_tracking`). Returns the reports by ``feedforward``;
+    ``disturbance`` as in `track`.
 
     A folder that is missing, not a run, of another record version, incomplete (a crashed run) or --
     with ``strict`` -- without its summary table and replay page raises `sydebo.records.RunRecordError`.
@@ -317,6 +305,6 @@ def track_run(directory, config: SimConfig = SimConfig(), scene=None, feedforwar
     if not settings:
         raise SimError("track_run needs at least one feedforward setting")
     run = load_rundata(directory, strict=strict, require_complete=True)
-    reports = {f: track(run, feedforward=f, scene=scene, config=config) for f in settings}
+    reports = {f: track(run, feedforward=f, scene=scene, config=config, disturbance=disturbance) for f in settings}
     write_tracking(directory, reports.values())
     return reports

@@ -1,4 +1,4 @@
-"""MuJoCo tracking: the plant agrees with the planning model; PD + feed-forward follows a plan."""
+"""Tracking on MuJoCo: PD + feed-forward follows a plan; grasps, waits, over-torque and the run folder."""
 
 import numpy as np
 import pytest
@@ -7,81 +7,10 @@ import torch
 pytest.importorskip("mujoco")
 
 from sydebo import records, sim  # noqa: E402
-from sydebo.dynamics import forward_dynamics, rk4_step, rnea  # noqa: E402
-from sydebo.kinematics import frame_jacobian, frame_pose  # noqa: E402
-from sydebo.scenes import load_scene, scene_from_dict  # noqa: E402
+from sydebo.kinematics import frame_pose  # noqa: E402
 from sydebo.trajectory import RunData, Segment  # noqa: E402
 
-Q_HOME = np.array([0.0, 0.3, 0.0, -1.2, 0.0, 1.0, 0.0])
-Q_GOAL = np.array([0.8, 0.6, -0.4, -0.8, 0.5, 1.2, 0.6])
-
-
-def quintic(q0, q1, duration, t):
-    s = np.clip(t / duration, 0, 1)[:, None]
-    p = 10 * s**3 - 15 * s**4 + 6 * s**5
-    dp = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
-    ddp = (60 * s - 180 * s**2 + 120 * s**3) / duration**2
-    return q0 + (q1 - q0) * p, (q1 - q0) * dp, (q1 - q0) * ddp
-
-
-def planned_segment(robot, q0, q1, duration, t0=0.0, dt=0.01, action="(move iiwa a b)", qd0=None, **kwargs):
-    """What a trajectory optimiser returns: torques from inverse dynamics of a quintic (held over each
-    interval) and the states they produce on the planning model (RK4), so the segment is
-    dynamically consistent."""
-    t = np.arange(0.0, duration + dt / 2, dt)
-    q, qd, qdd = quintic(q0, q1, duration, t)
-    tau = rnea(robot, torch.from_numpy(q), torch.from_numpy(qd), torch.from_numpy(qdd)).numpy()
-    tau = 0.5 * (tau[:-1] + tau[1:])
-    x = torch.from_numpy(np.r_[q0, np.zeros(7) if qd0 is None else qd0])[None]
-    states = [x]
-    for k in range(len(t) - 1):
-        x = rk4_step(robot, x, torch.from_numpy(tau[k])[None], dt)
-        states.append(x)
-    states = torch.cat(states).numpy()
-    return Segment(action, t0 + t, states[:, :7], states[:, 7:], tau, **kwargs)
-
-
-@pytest.fixture(scope="module")
-def smooth_run(robot):
-    return RunData([planned_segment(robot, Q_HOME, Q_GOAL, 2.0)])
-
-
-def test_free_dynamics_match_planning_model(robot, random_states):
-    q, qd, _, tau = random_states
-    plant = sim.build_model(None, sim.SimConfig(contacts=False))
-    mujoco_acc = sim.free_acceleration(plant, q.numpy(), qd.numpy(), tau.numpy())
-    ours = forward_dynamics(robot, q, qd, tau).numpy()
-    relative = np.linalg.norm(mujoco_acc - ours, axis=1) / np.linalg.norm(ours, axis=1)
-    assert relative.max() <= 1e-6, relative.max()
-
-
-def test_urdf_damping_is_the_only_difference(robot, random_states):
-    q, qd, _, tau = (x[:32] for x in random_states)
-    damped = sim.build_model(None, sim.SimConfig(contacts=False, joint_damping="urdf"))
-    mujoco_acc = sim.free_acceleration(damped, q.numpy(), qd.numpy(), tau.numpy())
-    undamped = forward_dynamics(robot, q, qd, tau).numpy()
-    assert np.abs(mujoco_acc - undamped).max() > 1e-2  # the damping is really there ...
-    with_damping = forward_dynamics(robot, q, qd, tau - robot.damping * qd).numpy()
-    relative = np.linalg.norm(mujoco_acc - with_damping, axis=1) / np.linalg.norm(with_damping, axis=1)
-    assert relative.max() <= 1e-6  # ... and it is exactly the URDF's 0.5 N m s/rad
-
-
-def test_fingertip_sites_match_planning_kinematics(robot):
-    import mujoco
-
-    scene = load_scene("clutter")
-    plant = sim.build_model(scene)
-    data = mujoco.MjData(plant.model)
-    rng = np.random.default_rng(3)
-    for _ in range(5):
-        q = rng.uniform(-1.5, 1.5, 7)
-        data.qpos[plant.qpos] = q
-        mujoco.mj_kinematics(plant.model, data)
-        for site, name in zip(plant.fingertip_sites, sim.FINGERTIPS):
-            ours = frame_pose(robot, torch.from_numpy(q), name)[:3, 3].numpy()
-            world = sim.tracking._world_from_base(plant, ours[None])[0]
-            np.testing.assert_allclose(data.site_xpos[site], world, atol=1e-9)
-    assert np.allclose(world[:2], scene.robot.position[:2], atol=1.0)  # placed at the scene's base
+from .helpers import Q_HOME, planned_segment, small_scene  # noqa: E402
 
 
 def test_tracking_with_and_without_feedforward(smooth_run):
@@ -127,18 +56,6 @@ def test_over_torque_segment_is_reported(robot, smooth_run):
     assert np.all(np.abs(report.tau) <= robot.effort_limit.numpy() + 1e-9)  # clipped at the limits
 
 
-def small_scene(box_xyz=(0.0, -0.9, 0.821)):
-    """The robot on its table and one box on a small table of its own (its top under the box)."""
-    x, y, z = box_xyz
-    return scene_from_dict({
-        "name": "one_box", "robot": {"name": "iiwa", "model": "iiwa7", "position": [0.0, 0.0, 0.7645], "yaw": 0.0, "reach": 0.8},
-        "tables": [{"name": "robot_table", "role": "robot", "centre": [0.0, 0.0], "size": [0.3, 0.3], "top_z": 0.736},
-                   {"name": "table_0", "role": "init", "centre": [x, y], "size": [0.08, 0.08], "top_z": z - 0.085}],
-        "boxes": [{"name": "box_0", "colour": "red", "size": [0.06, 0.06, 0.17], "position": [x, y, z]}],
-        "sorting": {"red": ["table_0"], "black": []},
-    })
-
-
 def test_held_box_moves_with_the_hand_and_is_released(robot, smooth_run):
     lift = planned_segment(robot, Q_HOME, Q_HOME + np.array([0.8, -0.3, 0, 0, 0, 0, 0]), 1.5,
                            action="(lift iiwa box_0)", held_object="box_0")
@@ -170,28 +87,6 @@ def test_held_box_moves_with_the_hand_and_is_released(robot, smooth_run):
     sagging = sim.track(RunData([lift]), scene=scene, config=sim.SimConfig(payload_model=False))
     assert 20 * report.fingertip_error_mean < sagging.fingertip_error_mean <= 0.02
     assert sagging.box_positions["box_0"][-1, 2] < box[-1, 2] - 2e-3
-
-
-def test_controller_model_carries_the_payload(robot):
-    """Static check against our own kinematics: a payload of mass m at point c of the last link adds
-    J_c(q)^T m g to the joint torques at rest (J_c: the point's linear Jacobian)."""
-    controller = sim.ControllerModel()
-    rng = np.random.default_rng(5)
-    q, zero = rng.uniform(-1.5, 1.5, 7), np.zeros(7)
-    empty = controller.inverse_dynamics(q, zero, zero)
-    mass, point = 0.7, np.array([0.02, -0.01, 0.15])
-    controller.hold(mass, [1e-3, 2e-3, 3e-3], [0.0, 0.0, 0.03], [1.0, 0.0, 0.0, 0.0], point - [0.0, 0.0, 0.03],
-                    [0.0, 1.0, 0.0, 0.0])  # the inertial frame 3 cm along the body's z, the body flipped
-    loaded = controller.inverse_dynamics(q, zero, zero)
-    qt = torch.from_numpy(q)
-    pose = frame_pose(robot, qt, sim.HAND).numpy()
-    jac = frame_jacobian(robot, qt, sim.HAND).numpy()
-    offset = pose[:3, :3] @ (point - [0.0, 0.0, 0.06])  # the flipped body puts its inertial frame at z - 0.03
-    linear = jac[:3] - np.cross(offset, jac[3:].T).T  # v_c = v + w x r
-    expected = linear.T @ (-mass * robot.gravity.numpy())
-    np.testing.assert_allclose(loaded - empty, expected, atol=1e-10)
-    controller.release()
-    np.testing.assert_allclose(controller.inverse_dynamics(q, zero, zero), empty, atol=1e-12)
 
 
 def test_bad_input(smooth_run):
@@ -258,3 +153,26 @@ def test_box_stays_held_through_a_wait_between_two_holds(robot, smooth_run):
     first_wait, second_wait = np.flatnonzero(ref.waiting)[:100], np.flatnonzero(ref.waiting)[100:]
     assert set(held[first_wait]) == {"box_0"} and set(held[second_wait]) == {None}
     assert set(held[ref.segment == 0]) == {"box_0"} and set(held[(ref.segment == 2) & ~ref.waiting]) == {None}
+
+
+def test_a_throw_lets_its_box_go_after_the_swing(robot):
+    """A segment holding its box through hold and throw pieces, then free ones (a throw's
+    follow-through), lets the box go where the free pieces start: it flies on with the hand's velocity."""
+    lift = planned_segment(robot, Q_HOME, Q_HOME + np.array([0.8, -0.3, 0, 0, 0, 0, 0]), 1.5,
+                           action="(throw iiwa box_0 bin_0)", held_object="box_0",
+                           info={"pieces": [{"mode": "hold", "N": 70}, {"mode": "throw", "N": 30},
+                                            {"mode": "free", "N": 50}]})
+    assert sim.tracking.hold_end(lift) == pytest.approx(1.0)
+    tcp = frame_pose(robot, torch.from_numpy(lift.q[0]), "wsg_tcp")[:3, 3].numpy()
+    # the box's centre 4.5 cm under the TCP, as in the planner's top grasps (centred on the TCP, the
+    # 17 cm block would reach 1.1 cm into the gripper's palm, and be pushed out of it when let go)
+    report = sim.track(RunData([lift]), scene=small_scene(tuple(tcp + [0.0, 0.0, 0.7645 - 0.045])))
+    distance = np.linalg.norm(report.box_positions["box_0"] - report.fingertip.mean(axis=1), axis=1)
+    released = np.searchsorted(report.t, 1.0)
+    assert np.ptp(distance[:released]) <= 1e-3  # carried through the swing ...
+    assert distance[-1] > distance[0] + 0.05  # ... then free
+    box = report.box_positions["box_0"]
+    carried, flying = (box[released] - box[released - 5]) / 5e-3, (box[released + 5] - box[released]) / 5e-3
+    assert np.linalg.norm(carried[:2]) > 0.3
+    np.testing.assert_allclose(flying[:2], carried[:2], rtol=0.02)  # flies on with the velocity it was carried at
+    assert bool(report.segments.loc[0, "followed"])

@@ -1,0 +1,195 @@
+"""Disturbances: how the simulated world differs from the scene the planner was given.
+
+A `Disturbance` is the true world against the planner's model of it. The plant (`sydebo.sim.plant`)
+applies the physical fields; the observation fields are for an executor that watches the boxes
+(`BoxObserver`):
+
+==========================  ===========  ==============================================================
+field                       default      meaning
+==========================  ===========  ==============================================================
+``belt_speed_scale``        1.0          the belt runs at this multiple of the scene's velocity (>= 0)
+``belt_delay``              0.0          s: the belt stands still until this time, then runs (>= 0)
+``box_offsets``             {}           box name -> (dx, dy, dyaw) in m, m, rad: where the box really
+                                         starts against its scene pose (clipped, see `plant`)
+``box_mass_scale``          1.0          every box's mass (and inertia) times this (> 0); the
+                                         controller still assumes the catalogue masses
+``joint_damping``           "zero"       the plant's joint damping: ``"zero"`` or ``"urdf"`` (0.5 N m s/rad);
+                                         the controller compensates only what `SimConfig.joint_damping` says
+``observation_noise``       0.0          m: standard deviation of the noise on observed box positions
+``observation_delay``       0.0          s: observed box poses are this old
+==========================  ===========  ==============================================================
+
+`Disturbance.from_dict` and `Disturbance.load` read it from a mapping or a YAML file (unknown keys and
+out-of-range values are refused with the key and what was expected); `Disturbance.sample` draws one
+of a given magnitude; `Disturbance.check_scene` refuses box names the scene lacks.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .errors import SimError
+
+JOINT_DAMPING_CHOICES = ("zero", "urdf")
+
+# The ranges `Disturbance.sample` draws from at magnitude 1 (each scaled linearly by the magnitude).
+SAMPLE_BELT_SPEED_SPREAD = 0.2  # belt speed scale uniform in 1 +- this
+SAMPLE_BELT_DELAY = 0.5  # s: belt delay uniform in [0, this]
+SAMPLE_BOX_SHIFT = 0.02  # m: every box shifted by a distance uniform in [0, this], in a uniform direction
+SAMPLE_BOX_YAW = math.radians(5.0)  # rad: and turned by a yaw uniform in +- this
+
+
+class DisturbanceError(SimError):
+    """A disturbance with an unknown field, a value out of its range, or a box the scene lacks."""
+
+
+def _number(value: Any, key: str, minimum: float, strict: bool = False) -> float:
+    """``value`` as a finite float >= ``minimum`` (> with ``strict``), or a `DisturbanceError`."""
+    bound = "" if minimum == -math.inf else f" > {minimum:g}" if strict else f" >= {minimum:g}"
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise DisturbanceError(f"{key} must be a number{bound}, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number) or number < minimum or (strict and number == minimum):
+        raise DisturbanceError(f"{key} must be a finite number{bound}, got {value!r}")
+    return number
+
+
+def _offset(name: Any, value: Any) -> tuple[float, float, float]:
+    key = f"box_offsets[{name!r}]"
+    if not isinstance(name, str):
+        raise DisturbanceError(f"box_offsets keys must be box names, got {name!r}")
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3:
+        raise DisturbanceError(f"{key} must be (dx, dy, dyaw) in m, m, rad, got {value!r}")
+    return tuple(_number(v, f"{key}[{i}]", -math.inf) for i, v in enumerate(value))
+
+
+@dataclasses.dataclass(frozen=True)
+class Disturbance:
+    """The true world against the planner's scene (see the module docstring for every field)."""
+
+    belt_speed_scale: float = 1.0
+    belt_delay: float = 0.0
+    box_offsets: Mapping[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)
+    box_mass_scale: float = 1.0
+    joint_damping: str = "zero"
+    observation_noise: float = 0.0
+    observation_delay: float = 0.0
+
+    def __post_init__(self):
+        set_ = object.__setattr__  # normalised in place: numbers to floats, offsets to float triples
+        set_(self, "belt_speed_scale", _number(self.belt_speed_scale, "belt_speed_scale", 0.0))
+        set_(self, "belt_delay", _number(self.belt_delay, "belt_delay", 0.0))
+        set_(self, "box_mass_scale", _number(self.box_mass_scale, "box_mass_scale", 0.0, strict=True))
+        set_(self, "observation_noise", _number(self.observation_noise, "observation_noise", 0.0))
+        set_(self, "observation_delay", _number(self.observation_delay, "observation_delay", 0.0))
+        if self.joint_damping not in JOINT_DAMPING_CHOICES:
+            raise DisturbanceError(f"joint_damping must be one of {', '.join(JOINT_DAMPING_CHOICES)}, "
+                                   f"got {self.joint_damping!r}")
+        if not isinstance(self.box_offsets, Mapping):
+            raise DisturbanceError(f"box_offsets must map box names to (dx, dy, dyaw), got {self.box_offsets!r}")
+        set_(self, "box_offsets", {name: _offset(name, value) for name, value in self.box_offsets.items()})
+
+    # -- reading and writing -------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, mapping: Mapping[str, Any] | None, source: str = "") -> "Disturbance":
+        """A disturbance from a mapping of field names to values (None or empty: none). ``source``
+        (a file name, say) leads every error message."""
+        prefix = f"{source}: " if source else ""
+        if mapping is None:
+            mapping = {}
+        if not isinstance(mapping, Mapping):
+            raise DisturbanceError(f"{prefix}a disturbance must be a mapping of its fields, got {type(mapping).__name__}")
+        known = [field.name for field in dataclasses.fields(cls)]
+        unknown = sorted(str(key) for key in mapping if key not in known)
+        if unknown:
+            raise DisturbanceError(f"{prefix}unknown disturbance key(s) {', '.join(unknown)} (known: {', '.join(known)})")
+        try:
+            return cls(**mapping)
+        except DisturbanceError as error:
+            raise DisturbanceError(f"{prefix}{error}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Disturbance":
+        """A disturbance from a YAML file of its fields (an empty file: none)."""
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as error:
+            raise DisturbanceError(f"{path}: cannot read the disturbance ({error.strerror})") from None
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise DisturbanceError(f"{path}: not YAML ({error})") from None
+        return cls.from_dict(data, source=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain YAML/JSON values (`from_dict` reads it back equal)."""
+        data = dataclasses.asdict(self)
+        data["box_offsets"] = {name: list(offset) for name, offset in self.box_offsets.items()}
+        return data
+
+    # -- against a scene -----------------------------------------------------------------------
+    def check_scene(self, scene) -> None:
+        """Refuse offsets of boxes the scene (a `sydebo.scenes.Scene`) lacks."""
+        names = [box.name for box in scene.boxes]
+        unknown = sorted(set(self.box_offsets) - set(names))
+        if unknown:
+            raise DisturbanceError(f"box_offsets names {', '.join(unknown)}, which scene {scene.name!r} lacks "
+                                   f"(its boxes: {', '.join(names)})")
+
+    @classmethod
+    def sample(cls, magnitude: float, rng: np.random.Generator, scene) -> "Disturbance":
+        """One disturbance drawn with ``rng``. At ``magnitude`` 1: belt speed scale uniform in 1 +- 0.2
+        and belt delay uniform in [0, 0.5] s (only for a scene with a belt), and every box shifted in a
+        direction uniform on the circle by a distance uniform in [0, 2 cm], and turned by a yaw uniform
+        in +- 5 degrees; every range scales linearly with ``magnitude`` (0: no disturbance). Masses,
+        damping and observations are left nominal (set them with `dataclasses.replace`)."""
+        magnitude = _number(magnitude, "magnitude", 0.0)
+        fields: dict[str, Any] = {}
+        if scene.belt is not None:
+            spread = SAMPLE_BELT_SPEED_SPREAD * magnitude
+            fields["belt_speed_scale"] = max(0.0, 1.0 + float(rng.uniform(-spread, spread)))
+            fields["belt_delay"] = float(rng.uniform(0.0, SAMPLE_BELT_DELAY * magnitude))
+        offsets = {}
+        for box in scene.boxes:
+            direction = float(rng.uniform(0.0, 2 * math.pi))
+            distance = float(rng.uniform(0.0, SAMPLE_BOX_SHIFT * magnitude))
+            yaw = float(rng.uniform(-SAMPLE_BOX_YAW * magnitude, SAMPLE_BOX_YAW * magnitude))
+            offsets[box.name] = (distance * math.cos(direction), distance * math.sin(direction), yaw)
+        return cls(box_offsets=offsets, **fields)
+
+
+class BoxObserver:
+    """What an executor sees of the boxes under a disturbance's ``observation_noise`` and
+    ``observation_delay``: `observe` records the true poses at each time and returns the ones of
+    ``observation_delay`` earlier (the oldest recorded while the history is shorter than that), their
+    positions with Gaussian noise of standard deviation ``observation_noise`` (m) drawn from ``rng``;
+    orientations are returned as recorded."""
+
+    def __init__(self, disturbance: Disturbance, rng: np.random.Generator):
+        self.noise = disturbance.observation_noise
+        self.delay = disturbance.observation_delay
+        self.rng = rng
+        self._history: collections.deque[tuple[float, dict[str, np.ndarray]]] = collections.deque()
+
+    def observe(self, t: float, true_poses: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``true_poses``: box name -> world pose (xyz, then the quaternion w, x, y, z) at time ``t``
+        (s, not earlier than the previous call's). Returns the observed poses, same layout."""
+        if self._history and t < self._history[-1][0]:
+            raise SimError(f"observations must come in time order: {t} s after {self._history[-1][0]} s")
+        self._history.append((float(t), {name: np.array(pose, dtype=float) for name, pose in true_poses.items()}))
+        seen = t - self.delay
+        while len(self._history) > 1 and self._history[1][0] <= seen + 1e-12:
+            self._history.popleft()  # the newest pose old enough to be seen stays first
+        observed = {name: pose.copy() for name, pose in self._history[0][1].items()}
+        if self.noise > 0:
+            for pose in observed.values():
+                pose[:3] += self.rng.normal(0.0, self.noise, 3)
+        return observed
