@@ -117,19 +117,19 @@ def goal_holds(goal: str, scene: Scene, pose, velocity) -> tuple[bool, str]:
     lowest = centre[2] - float(np.abs(rotation[2]) @ (np.array(box.size) / 2))
     problems = []
     if speed >= REST_SPEED:
-        problems.append(f"moving at {speed * 100:.2g} cm/s")
+        problems.append(f"moving at {speed * 100:.1f} cm/s")
     if predicate == "on":
         table = next((t for t in scene.tables if t.name == place), None)
         if table is None:
             raise SimError(f"cannot judge goal {goal}: scene {scene.name!r} has no table {place!r}")
         off = _outside(_local_xy(centre[:2], table.centre, table.yaw), np.array(table.size) / 2)
         if off > 0:
-            problems.append(f"centre {off * 100:.2g} cm outside {place}'s top")
+            problems.append(f"centre {off * 100:.1f} cm outside {place}'s top")
         if tilt >= MAX_TILT:
             problems.append(f"tilted {math.degrees(tilt):.0f} degrees")
         height = lowest - table.top_z
         if abs(height) > REST_HEIGHT_TOLERANCE:
-            problems.append(f"lowest corner {height * 100:+.3g} cm from {place}'s top")
+            problems.append(f"lowest corner {height * 100:+.1f} cm from {place}'s top")
         summary = f"resting on {place}: tilt {math.degrees(tilt):.1f} degrees, lowest corner {height * 1000:+.1f} mm"
     else:
         bin_ = next((b for b in scene.bins if b.name == place), None)
@@ -138,7 +138,7 @@ def goal_holds(goal: str, scene: Scene, pose, velocity) -> tuple[bool, str]:
         inner = np.array(bin_.size[:2]) / 2 - BIN_WALL_THICKNESS
         off = _outside(_local_xy(centre[:2], bin_.centre, bin_.yaw), inner)
         if off > 0:
-            problems.append(f"centre {off * 100:.2g} cm outside {place}'s walls")
+            problems.append(f"centre {off * 100:.1f} cm outside {place}'s walls")
         if not bin_.bottom_z < centre[2] < bin_.rim_z:
             problems.append(f"centre at z = {centre[2]:.3f} m, not between {place}'s bottom ({bin_.bottom_z:.3f} m) "
                             f"and rim ({bin_.rim_z:.3f} m)")

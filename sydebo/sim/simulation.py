@@ -1,14 +1,14 @@
 """The plant driven step by step: command a reference, step 1 ms, observe.
 
 `Simulation` builds the plant (`sydebo.sim.plant`) for a scene and a disturbance once; then, at every
-step, an executor (or `sydebo.sim.track`, which is built on it)
+step, an executor (or `sydebo.sim.track`, which is built on it) calls
 
-* `Simulation.command` s the reference the controller follows from now on -- ``q_ref, qd_ref``, the
-  feed-forward acceleration ``qdd_ff`` and the box the plan holds (or None) -- and may change it at
-  any step (a new plan's remainder);
-* `Simulation.step` s: the controller's torque, clipped at the limits, held over one `mujoco.mj_step`;
-* `Simulation.state` observes the true state: arm joints, box poses and velocities, the robot's
-  contacts in the last step.
+* `Simulation.command`: the reference the controller follows from now on -- ``q_ref, qd_ref``, the
+  feed-forward acceleration ``qdd_ff`` and the box the plan holds (or None); it may change at any step
+  (a new plan's remainder);
+* `Simulation.step`: the controller's torque, clipped at the limits, held over one `mujoco.mj_step`;
+* `Simulation.state`: the true state, arm joints, box poses and velocities, the robot's contacts in
+  the last step.
 
 **Controller** (the paper's, notes §7.4): ``tau = M(q) (qdd_ff + kp (q_ref - q) + kd (qd_ref - qd)) +
 b(q, qd)``, M and b from the controller's own model (`ControllerModel`: the URDF without the scene,

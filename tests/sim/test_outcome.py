@@ -43,13 +43,13 @@ ON_GOAL = "(on box_0 table_1)"  # clutter: table_1 centred at (0, 0.762), 0.7112
 @pytest.mark.parametrize("state, satisfied, detail", [
     (pose(0.1, 0.7, TABLE_TOP + 0.085), True, "resting on table_1: tilt 0.0 degrees"),
     (pose(0.1, 0.7, TABLE_TOP + 0.085, yaw=2.0), True, "resting on table_1"),  # any yaw
-    (pose(0.3556 + 0.01, 0.7, TABLE_TOP + 0.085), False, "centre 1 cm outside table_1's top"),  # over the edge
+    (pose(0.3556 + 0.01, 0.7, TABLE_TOP + 0.085), False, "centre 1.0 cm outside table_1's top"),  # over the edge
     (pose(0.3556 - 0.01, 0.7, TABLE_TOP + 0.085), True, "resting on table_1"),  # just inside it
     (pose(0.1, 0.7, TABLE_TOP + 0.03, roll=math.pi / 2), False, "tilted 90 degrees"),  # tipped over on its side
     (pose(0.1, 0.7, tilted_resting_z(TABLE_TOP, math.radians(11)), roll=math.radians(11)), False, "tilted 11 degrees"),
     (pose(0.1, 0.7, tilted_resting_z(TABLE_TOP, math.radians(9)), roll=math.radians(9)), True, "tilt 9.0 degrees"),
     (pose(0.1, 0.7, 0.085), False, "lowest corner -73.6 cm from table_1's top"),  # on the floor under it
-    (pose(0.1, 0.7, TABLE_TOP + 0.17 + 0.085), False, "lowest corner +17 cm from table_1's top"),  # on another box
+    (pose(0.1, 0.7, TABLE_TOP + 0.17 + 0.085), False, "lowest corner +17.0 cm from table_1's top"),  # on another box
     (pose(0.1, -0.7, TABLE_TOP + 0.085), False, "outside table_1's top"),  # resting on another table
 ])
 def test_on_a_table(state, satisfied, detail):
@@ -63,7 +63,7 @@ def test_a_moving_box_does_not_rest():
     state = pose(0.1, 0.7, TABLE_TOP + 0.085)
     assert sim.goal_holds(ON_GOAL, scene, state, [0.0, 0.009, 0.0, 0.0, 0.0, 0.0])[0]
     holds, why = sim.goal_holds(ON_GOAL, scene, state, [0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
-    assert not holds and why == "moving at 2 cm/s"
+    assert not holds and why == "moving at 2.0 cm/s"
 
 
 IN_GOAL = "(in box_0 bin_0)"  # conveyor: bin_0 at (0.9, 0.55), bottom 0.5045, 0.49 x 0.63 x 0.21 turned 90 degrees

@@ -1,6 +1,10 @@
 """The MuJoCo plant: its free dynamics are the planning model's, its sites the planning kinematics',
 the controller's model carries the payload; names, the floor and the belt."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -101,3 +105,15 @@ def test_belt_carries_its_boxes():
         np.testing.assert_allclose(state.box_velocities[box.name][:3], scene.belt.velocity, atol=1e-4)
     assert state.box_poses["box_0"][1] - scene.box("box_0").position[1] == pytest.approx(0.33, abs=1e-3)
     assert simulation.contact_log().empty  # the arm, held at Q_HOME, touched nothing
+
+
+def test_the_simulator_loads_no_planning_layer():
+    """The judge is independent of what it judges: importing and running sydebo.sim loads neither the
+    optimiser, the query, the planner nor the search."""
+    code = ("import sys, sydebo.sim, sydebo.sim.tracking; "
+            "print(sorted(m for m in sys.modules if m.split('.')[:2] in "
+            "(['sydebo', 'to'], ['sydebo', 'query'], ['sydebo', 'planner'], ['sydebo', 'search'])))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[2])  # this checkout's sydebo
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
