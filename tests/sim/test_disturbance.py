@@ -186,3 +186,18 @@ def test_observer_delays_and_blurs_the_box_positions():
     with pytest.raises(sim.SimError, match="in time order"):
         exact.observe(-1.0, {"box_0": pose})
     assert dataclasses.is_dataclass(sim.Disturbance) and sim.Disturbance.__dataclass_params__.frozen
+
+
+def test_track_command_reads_a_disturbance_file(tmp_path, smooth_run, capsys):
+    from sydebo import cli, records
+
+    folder = records.write_run(smooth_run, tmp_path / "run", record_config=records.RecordConfig(replay_html=False))
+    (tmp_path / "bad.yaml").write_text("belt_delay: -1\n")
+    assert cli.main(["track", str(folder), "--no-pd", "--mcap-only", "--disturbance", str(tmp_path / "bad.yaml")]) == 2
+    assert "bad.yaml: belt_delay must be a finite number >= 0, got -1" in capsys.readouterr().err
+    (tmp_path / "damped.yaml").write_text("joint_damping: urdf\n")
+    status = cli.main(["track", str(folder), "--no-pd", "--mcap-only", "--disturbance", str(tmp_path / "damped.yaml")])
+    out = capsys.readouterr().out
+    assert status == 1 and "not followed (PD + feed-forward): segment 0" in out, out
+    damped = records.load_run(folder, strict=False)["tracking_summary"]["fingertip_error_mean"].iloc[0]
+    assert damped > 5 * sim.track(smooth_run).fingertip_error_mean  # the plant's unknown damping
