@@ -107,6 +107,7 @@ def cmd_track(args: argparse.Namespace) -> int:
         config = SimConfig(joint_damping=args.joint_damping, integrator=args.integrator,
                            payload_model=not args.no_payload_model)
         disturbance = Disturbance.load(args.disturbance) if args.disturbance else None
+        torch.set_num_threads(1)  # the reference's dynamics run on small tensors: threads contend (docs/sim.md)
         reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only,
                             disturbance=disturbance)
     except (RunRecordError, SimError) as error:
