@@ -12,6 +12,7 @@ and PDF files.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import sys
@@ -141,6 +142,72 @@ def cmd_track(args: argparse.Namespace) -> int:
     return 0 if first.followed else 1
 
 
+def cmd_execute(args: argparse.Namespace) -> int:
+    """Exit status 0: every episode succeeded; 1: some did not (listed); 2: bad input."""
+    import pandas as pd
+    from tqdm import tqdm
+
+    from .config import load
+    from .errors import SydeboError
+    from .planner import PlannerConfig, plan
+    from .records import load_plan, save_plan, write_execution
+    from .scenes import load_scene
+    from .sim import Disturbance
+    from .sim.executor import ExecutionConfig, episode_disturbance, episode_row, execute
+    from .sim.tracking import resolve_scene
+
+    try:
+        config = load(ExecutionConfig, Path(args.config)) if args.config else ExecutionConfig()
+        fixed = Disturbance.load(args.disturbance) if args.disturbance else None
+        folder = _run_folder(args.out, "execute")
+        torch.set_num_threads(1)  # small tensors: threads contend (docs/to.md)
+        source = Path(args.plan)
+        if source.is_dir():
+            the_plan = load_plan(source)
+            scene = resolve_scene(the_plan, None)
+        else:
+            scene = load_scene(args.plan)
+            planner = PlannerConfig.load(args.planner_config) if args.planner_config else PlannerConfig()
+            the_plan = plan(scene, config=planner, seed=args.seed)
+            if not the_plan.solved:
+                print(f"execute: no plan for {scene.name}: {the_plan.explain()}", file=sys.stderr)
+                return 1
+            save_plan(the_plan, folder / "plan", overwrite=True)
+        rows = []
+        for k in tqdm(range(args.episodes), desc="episodes", file=sys.stderr, dynamic_ncols=True):
+            seed = args.seed + k
+            from .sim.tracking import _resolve_scene
+
+            world_scene = scene or _resolve_scene(the_plan, None)
+            disturbance = episode_disturbance(world_scene, seed, args.disturb, fixed)
+            report = execute(the_plan, world_scene, disturbance, replan=not args.open_loop,
+                             config=dataclasses.replace(config, observation_seed=seed))
+            write_execution(folder / f"episode_{k:03d}", report, world_scene)
+            rows.append(episode_row(k, seed, args.disturb, not args.open_loop, report))
+            if not report.success:
+                tqdm.write(f"episode {k} (seed {seed}) failed: {'; '.join(report.outcome.failures())}", file=sys.stderr)
+    except SydeboError as error:
+        print(f"execute: {error}", file=sys.stderr)
+        return 2
+    table = pd.DataFrame(rows)
+    table.to_parquet(folder / "episodes.parquet", index=False)
+    table.to_csv(folder / "episodes.csv", index=False)
+    successes = int(table["success"].sum())
+    print(f"{successes} of {len(table)} episodes succeeded ({'open loop' if args.open_loop else 'reactive'}); "
+          f"episodes written to {(folder / 'episodes.parquet').resolve()}")
+    return 0 if successes == len(table) else 1
+
+
+def _magnitude(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -195,6 +262,19 @@ def build_parser() -> argparse.ArgumentParser:
     tracker.add_argument("--mcap-only", action="store_true",
                          help="accept a folder with run.mcap but no summary.parquet or replay.html")
     tracker.set_defaults(handler=cmd_track)
+    executor = sub.add_parser("execute", help="execute a plan on MuJoCo in seeded, disturbed worlds, replanning as it goes")
+    executor.add_argument("plan", help="a run folder with a plan, or a scene (clutter, conveyor, YAML) to plan first")
+    which = executor.add_mutually_exclusive_group()
+    which.add_argument("--disturb", type=_magnitude, metavar="MAGNITUDE",
+                       help="draw each episode's world at this magnitude (1: belt +-20 %%, delay <= 0.5 s, boxes <= 2 cm, 5 deg)")
+    which.add_argument("--disturbance", metavar="YAML", help="one fixed world for every episode (sydebo.sim.Disturbance)")
+    executor.add_argument("--episodes", type=_positive_int, default=1, help="episodes (default 1)")
+    executor.add_argument("--seed", type=int, default=0, help="seed of the first episode (and of the plan's IK restarts)")
+    executor.add_argument("--open-loop", action="store_true", help="run the plan as it is, without replanning")
+    executor.add_argument("--config", help="executor settings YAML (sydebo.sim.ExecutionConfig)")
+    executor.add_argument("--planner-config", help="planner settings YAML when planning a scene first")
+    executor.add_argument("--out", help="output folder (default: runs/execute-TIMESTAMP)")
+    executor.set_defaults(handler=cmd_execute)
     figures = sub.add_parser("figures", help="regenerate the paper figures (PNG and PDF) by running the notebooks")
     figures.add_argument("--out", default="figures", help="figure folder (default: figures)")
     figures.add_argument("--small", action="store_true", help="the notebooks' small test-size parameters")

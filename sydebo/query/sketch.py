@@ -159,14 +159,18 @@ def sketch_approach(query, draft: Draft) -> None:
     height = query.scene.box(action.box).size[2]
 
     def aim() -> list[Step]:
-        """Wait (after the lift) for a belt box to come within reach, then aim at where the box is when
-        the motion ends."""
+        """Wait (after the lift) for a belt box to come within reach, then aim the grasp at where the box is
+        when the motion ends and the pre-grasp at where it is when the final approach begins, so that the
+        gripper closes in on a moving box along with it (over a standing box both are one pose)."""
         set_wait(query, draft, pick_wait(query, placement, draft.motion_end_time), pre_step.transit or pre_step,
                  gripper.open_width)
-        target = _grasp_pose(query, action.grasp_mode, placement.pose_at(draft.end_time), height / 2 - grasp.depth)
+        above_centre = height / 2 - grasp.depth
+        target = _grasp_pose(query, action.grasp_mode, placement.pose_at(draft.end_time), above_centre)
+        approach_start = _grasp_pose(query, action.grasp_mode, placement.pose_at(draft.end_time - grasp_step.duration),
+                                     above_centre)
         moved = [] if np.array_equal(grasp_step.target, target) else [pre_step, grasp_step]
         grasp_step.target = target
-        pre_step.target = moved_along(target, (-grasp.approach, 0.0, 0.0))
+        pre_step.target = moved_along(approach_start, (-grasp.approach, 0.0, 0.0))
         if pre_step.transit is not None:
             pre_step.transit.target = transit_target(query, draft, pre_step.transit)
             moved = [pre_step.transit, *moved] if moved else []

@@ -11,9 +11,15 @@ tracking, disturbances and the outcome of an execution.
   `track_run`).
 * `outcome`: the task's goals, the boxes and the robot's contacts judged on the simulated world
   (`Outcome`, `evaluate_outcome`).
+* `belief`, `replan`, `executor`: reactive execution -- observe the boxes, believe where they are and
+  how fast the belt runs, and replan the remainder when the next grasp or push would miss
+  (`execute`, `ExecutionConfig`, `ExecutionReport`).
 
-The MuJoCo layer does not load the optimiser, the planner or the search. See docs/sim.md.
+The MuJoCo layer does not load the optimiser, the planner or the search: `execute` (which replans with
+them) is imported on first use. See docs/sim.md.
 """
+
+import importlib
 
 from .disturbance import BoxObserver, Disturbance
 from .errors import SimError
@@ -23,7 +29,16 @@ from .plant import (BELT_MASS, FINGERTIPS, HAND, ControllerModel, SimConfig, Sim
 from .simulation import Contact, GraspAttempt, SimState, Simulation, StepResult
 from .tracking import Reference, TrackingReport, reference, track, track_run
 
-__all__ = ["BELT_MASS", "BoxObserver", "Contact", "ControllerModel", "Disturbance",
+_REACTIVE = {"execute": "executor", "ExecutionConfig": "executor", "ExecutionReport": "executor", "Replanner": "replan"}
+
+
+def __getattr__(name: str):
+    if name in _REACTIVE:
+        return getattr(importlib.import_module(f"{__name__}.{_REACTIVE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["BELT_MASS", "ExecutionConfig", "ExecutionReport", "Replanner", "execute", "BoxObserver", "Contact", "ControllerModel", "Disturbance",
            "FINGERTIPS", "GraspAttempt", "HAND", "Outcome", "Reference", "SimConfig", "SimError",
            "SimModel", "SimState", "Simulation", "StepResult", "TrackingReport", "build_model", "check_goals",
            "evaluate_outcome", "free_acceleration", "goal_holds", "reference", "track", "track_run"]

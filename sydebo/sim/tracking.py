@@ -151,7 +151,9 @@ class TrackingReport:
                 "segments_not_followed": int((~self.segments["followed"]).sum())}
 
 
-def _resolve_scene(run: RunData, scene):
+def resolve_scene(run: RunData, scene):
+    """The scene a run is executed in: ``scene`` (a `Scene`, a name or path), else the run's own (its
+    recorded scene data, else its scene name); False or nothing known: None (the robot alone)."""
     from ..scenes import Scene, load_scene, scene_from_dict
 
     if scene is False:
@@ -187,7 +189,7 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
     run = as_rundata(plan_or_rundata)
     if not run.segments:
         raise SimError("the plan has no segments to track")
-    scene_obj = _resolve_scene(run, scene)
+    scene_obj = resolve_scene(run, scene)
     if scene_obj is not None:
         names = {box.name for box in scene_obj.boxes}
         for segment in run.segments:

@@ -1,0 +1,595 @@
+"""Executing a plan in a world that does not behave as predicted: observe, believe, replan.
+
+`execute(plan)` runs the plan on the MuJoCo plant (`Simulation`, 1 kHz, the tracking controller) in the
+true world a `Disturbance` describes, and judges the result on the simulated state (`Outcome`).
+
+**Observing.** At ``observation_rate`` the executor sees every box's pose, as the disturbance's
+sensor gives it (``observation_noise``, ``observation_delay``: `BoxObserver`), and keeps a `Belief`:
+the boxes where they were seen, and the belt's velocity estimated from the boxes riding on it.
+
+**Deciding.** After every observation the executor predicts, for the next contact event of the plan --
+the next grasp or push stroke -- where its box will be when the event begins, and compares that with
+where the plan expects it (the box pose the plan records for that event). When they differ by more
+than ``event_tolerance`` it replans (with ``replan=True``; ``replan=False`` runs the plan open loop):
+
+* **retime** -- a box on the belt whose error lies along the belt is only early or late: the wait
+  before its approach (or before its push stroke) is shortened or lengthened by the time the box
+  needs to reach the planned point at the believed belt velocity, and everything after it moves by as
+  much (the joint trajectory is unchanged);
+* **replan** -- otherwise (or when the wait cannot absorb it), the actions from the next rest point
+  of the arm through the end of the box's episode (its release, throw or push) are planned again from
+  the believed world (`Replanner`: the geometric query, then stage 2 warm-started from the current
+  solution shifted in time);
+* **retry** -- when a grasp misses (the simulator welds no box: the gripper's centre was not inside
+  it), the symbolic situation has changed: the box is still where it stood and the gripper is empty.
+  The box's actions are planned again from the observed state at once: approach, grasp and the rest
+  of its episode, then the plan continues.
+
+**Latency.** Replanning runs in simulated time: the wall-clock time each replan takes is charged to the
+simulation. The new plan takes over at a rest point of the arm (the start of an action, or during a
+wait) at least ``latency_budget`` ahead (the larger of the configured one and 1.5 times the slowest
+replan so far); while the planner computes, the arm carries on with its current plan and, when a
+replan is not ready at its hand-over point, holds its pose there until it is (the new plan starting
+that much later). A retry holds the arm still from the missed grasp on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from ..config import setting, validate
+from ..robot import load_robot
+from ..symbolic import fact_arguments, fact_predicate
+from ..trajectory import RunData, Segment, as_rundata
+from .belief import Belief
+from .disturbance import BoxObserver, Disturbance
+from .errors import SimError
+from .outcome import Outcome, evaluate_outcome
+from .plant import FINGERTIPS, SimConfig
+from .deform import Deformer
+from .replan import Replanner
+from .simulation import Simulation
+from .tracking import resolve_scene, _world_from_base, hold_end, reference
+
+REPLAN_COLUMNS = ("t", "reason", "latency", "actions_replaced", "status")
+EPISODE_ENDS = ("release", "throw", "push")  # the actions that end a box's episode
+GRIPPER_PIECES = ("close", "open")  # pieces in contact with a box: no hand-over there
+REST_SPEED = 0.05  # rad/s: a knot this slow is at rest (a refined piece ends within ADMM's tolerance of rest)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExecutionConfig:
+    """Executor settings (YAML: `sydebo.config.load`). ``sim``: the plant and controller;
+    ``observation_rate`` (Hz) of the box sensor; ``event_tolerance`` (m): how far a box may be predicted
+    from where the plan expects it at its grasp or push before the executor replans; ``deform_limit``
+    (m): the largest grasp correction made by bending the plan (larger ones are replanned); ``belief_window``
+    (s): the observations the belt velocity is fitted over; ``latency_budget`` (s): how far ahead a
+    replan's hand-over is set at least; ``max_replans``: a cap per execution; ``observation_seed``: the
+    sensor noise's generator."""
+
+    sim: SimConfig = SimConfig()
+    observation_rate: float = setting("positive", default=20.0)
+    event_tolerance: float = setting("positive", default=0.008)
+    deform_limit: float = setting("positive", default=0.06)
+    belief_window: float = setting("positive", default=1.0)
+    latency_budget: float = setting("non_negative", default=1.0)
+    max_replans: int = setting("at_least_one", default=40)
+    observation_seed: int = 0
+
+    def __post_init__(self):
+        validate(self)
+
+
+@dataclasses.dataclass
+class ExecutionReport:
+    """What `execute` measured. ``success``: every goal holds on the simulated state, no box the plan
+    does not move was disturbed and no unintended contact is deeper than 1 mm (`Outcome`). Tables:
+    ``goals`` (goal, satisfied, detail), ``boxes`` (box, planned_x/y/z, sim_x/y/z, error, ...),
+    ``contacts`` (the unintended ones: t, geom_a, geom_b, depth, force, ...), ``replans`` (t, reason,
+    latency, actions_replaced, status). Tracking errors (commanded minus simulated, of the plan as it
+    was executed: ``run``): ``fingertip_error_mean``/``max`` (m), ``joint_error_max`` (rad). The time
+    series (one row per 1 ms step) are kept for plots."""
+
+    success: bool
+    goals: pd.DataFrame
+    boxes: pd.DataFrame
+    contacts: pd.DataFrame
+    replans: pd.DataFrame
+    fingertip_error_mean: float
+    fingertip_error_max: float
+    joint_error_max: float
+    run: RunData
+    outcome: Outcome
+    disturbance: Disturbance
+    t: np.ndarray
+    q_ref: np.ndarray
+    q: np.ndarray
+    box_positions: dict[str, np.ndarray]
+    wall_time: float
+
+    def summary(self) -> dict[str, Any]:
+        latency = self.replans.loc[self.replans["status"] != "skipped", "latency"]
+        return {"success": self.success, "goals_satisfied": int(self.goals["satisfied"].sum()),
+                "goals": len(self.goals), "unintended_contacts": int((self.contacts["depth"] > 1e-3).sum())
+                if len(self.contacts) else 0, "replans": int((self.replans["status"] != "skipped").sum()),
+                "replan_latency_median": float(latency.median()) if len(latency) else math.nan,
+                "replan_latency_max": float(latency.max()) if len(latency) else math.nan,
+                "fingertip_error_mean": self.fingertip_error_mean, "fingertip_error_max": self.fingertip_error_max,
+                "duration": self.run.duration, "wall_time": self.wall_time}
+
+
+# ------------------------------------------------------------------------------------------------
+# The schedule: the plan as it is being executed
+# ------------------------------------------------------------------------------------------------
+def _verb(action: str) -> str:
+    return fact_predicate(action)
+
+
+def _box(action: str) -> str | None:
+    arguments = fact_arguments(action)
+    return arguments[1] if len(arguments) > 1 else None
+
+
+class _Schedule:
+    """The segments being executed, each with the index of the plan action it performs (a replanned
+    action may be split: its executed part, then its new remainder)."""
+
+    def __init__(self, run: RunData):
+        self.segments = list(run.segments)
+        self.actions = list(range(len(self.segments)))
+        self.template = run
+
+    @property
+    def end(self) -> float:
+        return self.segments[-1].t_end
+
+    def index_at(self, t: float) -> int | None:
+        """The segment running at ``t`` (None between segments and after the last)."""
+        starts = [segment.t_start for segment in self.segments]
+        i = int(np.searchsorted(starts, t + 1e-9, side="right")) - 1
+        if i >= 0 and t <= self.segments[i].t_end + 1e-9:
+            return i
+        return None
+
+    def latest(self) -> dict[int, Segment]:
+        """The last segment of each plan action."""
+        return {action: segment for action, segment in zip(self.actions, self.segments)}
+
+    def shift_after(self, index: int, delta: float) -> None:
+        """Move every segment after ``index`` by ``delta`` seconds."""
+        for i in range(index + 1, len(self.segments)):
+            self.segments[i] = _shifted(self.segments[i], delta)
+
+    def hold(self, index: int, knot: int, duration: float) -> None:
+        """Hold the arm still for ``duration`` at knot ``knot`` of segment ``index`` (a rest point): the
+        segment is split there, and everything after moves by ``duration``."""
+        segment = self.segments[index]
+        if 0 < knot < segment.n_intervals:
+            head, tail = _truncated(segment, float(segment.t[knot])), _tail(segment, knot)
+            self.segments[index: index + 1] = [head, tail]
+            self.actions[index: index + 1] = [self.actions[index]] * 2
+            self.shift_after(index, duration)
+        else:
+            self.shift_after(index - (knot == 0), duration)
+
+    def splice(self, t_h: float, first: int, last: int, new: tuple[Segment, ...]) -> float:
+        """Replace plan actions ``first`` .. ``last`` from ``t_h`` on by ``new``; later segments move by
+        the change of the end time. Returns the boundary's jump in q (rad) toward the next segment."""
+        keep, keep_actions, old_end, after = [], [], None, []
+        for segment, action in zip(self.segments, self.actions):
+            if first <= action <= last:
+                old_end = segment.t_end
+                if int(np.count_nonzero(segment.t <= t_h + 1e-9)) >= 2:  # its executed part stays
+                    keep.append(_truncated(segment, t_h))
+                    keep_actions.append(action)
+            elif action > last:
+                after.append((segment, action))
+            else:
+                keep.append(segment)
+                keep_actions.append(action)
+        delta = new[-1].t_end - old_end
+        self.segments = keep + list(new) + [_shifted(s, delta) for s, _ in after]
+        self.actions = keep_actions + list(range(first, last + 1)) + [a for _, a in after]
+        if after:
+            return float(np.abs(new[-1].q[-1] - after[0][0].q[0]).max())
+        return 0.0
+
+
+def _shifted(segment: Segment, delta: float) -> Segment:
+    if delta == 0.0:
+        return segment
+    return dataclasses.replace(segment, t=segment.t + delta)
+
+
+def _truncated(segment: Segment, t_h: float) -> Segment:
+    """The part of ``segment`` up to the knot at ``t_h`` (pieces cut to match)."""
+    k = int(np.flatnonzero(segment.t <= t_h + 1e-9)[-1])
+    pieces, knot = [], 0
+    for piece in segment.info.get("pieces", []):
+        if knot >= k:
+            break
+        pieces.append({**piece, "N": min(piece["N"], k - knot)})
+        knot += piece["N"]
+    poses = {name: pose[: k + 1] for name, pose in segment.object_poses.items()}
+    return dataclasses.replace(segment, t=segment.t[: k + 1], q=segment.q[: k + 1], qd=segment.qd[: k + 1],
+                               tau=segment.tau[:k], lam=None if segment.lam is None else segment.lam[:k],
+                               gripper=None if segment.gripper is None else segment.gripper[: k + 1],
+                               object_poses=poses, info={**segment.info, "pieces": pieces})
+
+
+def _tail(segment: Segment, knot: int) -> Segment:
+    """The part of ``segment`` from knot ``knot`` on (pieces cut to match)."""
+    pieces, start = [], 0
+    for piece in segment.info.get("pieces", []):
+        end = start + piece["N"]
+        if end > knot:
+            pieces.append({**piece, "N": end - max(start, knot)})
+        start = end
+    poses = {name: pose[knot:] for name, pose in segment.object_poses.items()}
+    return dataclasses.replace(segment, t=segment.t[knot:], q=segment.q[knot:], qd=segment.qd[knot:],
+                               tau=segment.tau[knot:], lam=None if segment.lam is None else segment.lam[knot:],
+                               gripper=None if segment.gripper is None else segment.gripper[knot:],
+                               object_poses=poses, info={**segment.info, "pieces": pieces})
+
+
+def _retimed(segment: Segment, piece_name: str, delta: float, now: float) -> Segment | None:
+    """``segment`` with its stationary piece ``piece_name`` lasting ``delta`` longer (its knots still
+    ahead of ``now`` spread again over the new span), the knots after it moved by ``delta``; None when
+    the piece is over or would end before ``now``."""
+    knot = 0
+    for piece in segment.info.get("pieces", []):
+        start, end = knot, knot + piece["N"]
+        knot = end
+        if piece["name"] != piece_name:
+            continue
+        first = max(start + 1, int(np.searchsorted(segment.t, now + 1e-6)))
+        if first > end:
+            return None
+        t = segment.t.copy()
+        new_end = t[end] + delta
+        if new_end <= t[first - 1] + 1e-6 * (end - first + 1):
+            return None
+        t[first:end + 1] = np.linspace(t[first - 1], new_end, end - first + 2)[1:]
+        t[end + 1:] += delta
+        return dataclasses.replace(segment, t=t)
+    return None
+
+
+# ------------------------------------------------------------------------------------------------
+# The executor
+# ------------------------------------------------------------------------------------------------
+class _Executor:
+    """One execution: the simulation, the schedule, the sensor, the belief and the replanner."""
+
+    def __init__(self, plan, scene, disturbance: Disturbance, replan: bool, config: ExecutionConfig):
+        self.run = as_rundata(plan)
+        if not self.run.segments:
+            raise SimError("the plan has no segments to execute")
+        self.scene, self.config, self.disturbance = scene, config, disturbance
+        self.robot = load_robot(scene.robot.model)
+        first = self.run.segments[0]
+        self.sim = Simulation(scene, config.sim, disturbance, self.robot, q0=first.q[0], qd0=first.qd[0],
+                              t0=first.t_start)
+        self.schedule = _Schedule(self.run)
+        self.observer = BoxObserver(disturbance, np.random.default_rng(config.observation_seed))
+        self.belief = Belief(scene, config.belief_window)
+        self.replanner = Replanner(plan, scene, self.robot, seed=self.run.seed or 0) if replan else None
+        self.deformer = Deformer(self.robot, scene)
+        self.replans: list[dict[str, Any]] = []
+        self.pending: tuple | None = None  # (t_h, first, last, new segments)
+        self.settled_events: set[tuple[int, str]] = set()  # (plan action, box) events given up on
+        self._references: dict[int, Any] = {}
+        self.slowest = 0.0
+
+    # -- the reference --------------------------------------------------------------------------
+    def _reference(self, segment: Segment):
+        """The segment's reference at the simulator's steps (cached while the segment is scheduled)."""
+        cached = self._references.get(id(segment))
+        if cached is None or cached[0] is not segment:
+            live = {id(s) for s in self.schedule.segments}
+            self._references = {k: v for k, v in self._references.items() if k in live}
+            cached = (segment, reference(RunData([segment]), self.config.sim.timestep, self.robot))
+            self._references[id(segment)] = cached
+        return cached[1]
+
+    def command_at(self, t: float):
+        """(q_ref, qd_ref, qdd_ff, held box) at time ``t``: the running segment's reference, or between
+        segments the last state held still."""
+        index = self.schedule.index_at(t)
+        if index is None:
+            before = [s for s in self.schedule.segments if s.t_end <= t + 1e-9]
+            last = before[-1] if before else self.schedule.segments[0]
+            nxt = next((s for s in self.schedule.segments if s.t_start > t), None)
+            held = last.held_object if nxt is not None and nxt.held_object == last.held_object else None
+            zero = np.zeros_like(last.q[-1])
+            return (last.q[-1] if before else last.q[0]), zero, zero, held
+        segment = self.schedule.segments[index]
+        ref = self._reference(segment)
+        k = min(int(round((t - ref.t[0]) / self.config.sim.timestep)), ref.t.size - 1)
+        held = segment.held_object if t < hold_end(segment) - 1e-9 else None
+        return ref.q[k], ref.qd[k], ref.qdd_dynamics[k], held
+
+    # -- deciding -------------------------------------------------------------------------------
+    def next_event(self, t: float) -> tuple[int, str, float, np.ndarray] | None:
+        """The next grasp or push not begun: (schedule index, box, start time, expected box position)."""
+        for i, segment in enumerate(self.schedule.segments):
+            if segment.t_start <= t:
+                continue
+            verb = _verb(segment.action)
+            if verb.startswith("grasp") or verb == "push":
+                box = _box(segment.action)
+                if box in segment.object_poses:
+                    return i, box, segment.t_start, segment.object_poses[box][0, :3]
+        return None
+
+    def decide(self, t: float) -> None:
+        event = self.next_event(t)
+        if event is None:
+            return
+        index, box, t_event, expected = event
+        action = self.schedule.actions[index]
+        if (action, box) in self.settled_events or not self.belief.seen(box):
+            return
+        error = (self.belief.position(box, t_event) - expected)[:2]
+        if np.linalg.norm(error) <= self.config.event_tolerance:
+            return
+        if len(self.replans) >= self.config.max_replans:
+            return
+        reason = f"{box} predicted {100 * np.linalg.norm(error):.1f} cm from where the plan meets it at t = {t_event:.2f} s"
+        if not (self._retime(t, index, box, error, reason) or self._deform(t, index, box, error, reason)):
+            self._replan(t, index, box, reason)
+
+    def _retime(self, t: float, index: int, box: str, error: np.ndarray, reason: str) -> bool:
+        """Shift the event in time, if the error lies along the belt (module docstring): a wait before it
+        shrinks or grows, or, for a late box, the arm holds at its next rest point before the event."""
+        started = time.perf_counter()
+        velocity = self.belief.belt_velocity()[:2]
+        speed2 = float(velocity @ velocity)
+        if not self.belief.rides(box) or speed2 <= 0:
+            return False
+        along = float(error @ velocity) / speed2
+        if np.linalg.norm(error - along * velocity) > self.config.event_tolerance:
+            return False
+        delta = -along  # the box reaches the planned point this much later
+        for j in range(index - 1, -1, -1):  # a wait before the event that can absorb the shift
+            segment = self.schedule.segments[j]
+            if segment.t_end <= t:
+                break
+            if any(p["name"] == "wait" for p in segment.info.get("pieces", [])):
+                retimed = _retimed(segment, "wait", delta, t)
+                if retimed is not None:
+                    self.schedule.segments[j] = retimed
+                    self.schedule.shift_after(j, delta)
+                    self._record(t, f"{reason}: the wait moved by {delta:+.2f} s", time.perf_counter() - started, 0,
+                                 "retimed")
+                    return True
+        if delta <= 0:
+            return False
+        rest = [p for p in self._rest_points(t + self.config.sim.timestep, index) if not self._final_approach(*p[1:], index)]
+        if not rest:
+            return False
+        t_hold, j, k = rest[0]
+        self.schedule.hold(j, k, delta)
+        self._record(t, f"{reason}: the arm holds {delta:.2f} s at t = {t_hold:.2f} s", time.perf_counter() - started,
+                     0, "retimed")
+        return True
+
+    def _deform(self, t: float, index: int, box: str, error: np.ndarray, reason: str) -> bool:
+        """Move the grasp of event ``index`` by ``error`` (module docstring): the approach bends toward the
+        new grasp pose before its final descent, the grasp and the lift move with it, and the next piece
+        bends back to the plan."""
+        started = time.perf_counter()
+        if not _verb(self.schedule.segments[index].action).startswith("grasp") or index == 0 \
+                or index + 1 >= len(self.schedule.segments) or np.linalg.norm(error) > self.config.deform_limit:
+            return False
+        deformed = self.deformer.bend(self.schedule.segments[index - 1: index + 2], t + self.config.sim.timestep,
+                                      np.append(error, 0.0))
+        if deformed is None:
+            return False
+        self.schedule.segments[index - 1: index + 2] = deformed
+        self._record(t, f"{reason}: the grasp moved by {100 * np.linalg.norm(error):.1f} cm",
+                     time.perf_counter() - started, 0, "deformed")
+        return True
+
+    def _rest_points(self, earliest: float, index: int) -> list[tuple[float, int, int]]:
+        """(time, schedule index, knot) of every point before schedule segment ``index`` and from
+        ``earliest`` on where the arm is at rest and free of contact: the ends of motion pieces, the
+        start of a segment, and every knot of a wait."""
+        points = []
+        for j in range(index):
+            segment = self.schedule.segments[j]
+            if segment.t_end < earliest:
+                continue
+            knot = 0
+            for piece in segment.info.get("pieces", []):
+                start, end = knot, knot + piece["N"]
+                knot = end
+                if piece["name"] in GRIPPER_PIECES:
+                    continue
+                knots = range(start, end + 1) if piece["name"] == "wait" else (start, end)
+                for k in knots:
+                    if segment.t[k] >= earliest - 1e-9 and np.abs(segment.qd[k]).max() < REST_SPEED:
+                        points.append((float(segment.t[k]), j, k))
+        return sorted(set(points))
+
+    def _handover(self, t: float, index: int) -> tuple[float, int, int] | None:
+        """The earliest rest point at least the latency budget ahead, before event ``index``'s final
+        approach (the last motion piece before it): (time, schedule index, knot)."""
+        budget = max(self.config.latency_budget, 1.5 * self.slowest)
+        points = [p for p in self._rest_points(t + budget, index) if not self._final_approach(*p[1:], index)]
+        return points[0] if points else None
+
+    def _final_approach(self, j: int, k: int, index: int) -> bool:
+        """Whether knot ``k`` of schedule segment ``j`` lies after the start of the last motion piece
+        before event ``index`` (replanning from there cannot change how the gripper meets the box)."""
+        if j != index - 1:
+            return False
+        pieces = self.schedule.segments[j].info.get("pieces", [])
+        return k > sum(p["N"] for p in pieces[:-1]) if pieces else False
+
+    def _episode_end(self, action: int, box: str) -> int:
+        """The plan action that ends ``box``'s episode from ``action`` on."""
+        actions = self.replanner.actions
+        for i in range(action, len(actions)):
+            if _verb(actions[i]) in EPISODE_ENDS and _box(actions[i]) == box:
+                return i
+        return len(actions) - 1
+
+    def _replan(self, t: float, index: int, box: str, reason: str) -> None:
+        if self.replanner is None:
+            return
+        handover = self._handover(t, index)
+        event = (self.schedule.actions[index], box)
+        if handover is None:
+            self.settled_events.add(event)
+            self._record(t, f"{reason}: no rest point before its final approach to replan at", 0.0, 0, "skipped")
+            return
+        t_h, j, k = handover
+        segment = self.schedule.segments[j]
+        self._plan(t, t_h, self.schedule.actions[j], self._episode_end(event[0], box), segment.q[k], segment.qd[k],
+                   k == 0, reason, event)
+
+    def retry(self, t: float, box: str) -> None:
+        """A missed grasp of ``box``: plan its approach, grasp and episode again from now (module docstring)."""
+        if self.replanner is None or len(self.replans) >= self.config.max_replans:
+            return
+        index = self.schedule.index_at(t)
+        action = self.schedule.actions[index if index is not None else -1]
+        actions = self.replanner.actions
+        approach = max(i for i in range(action + 1) if _verb(actions[i]).startswith("move-to-object")
+                       and _box(actions[i]) == box)
+        self._plan(t, t, approach, self._episode_end(action, box), self.sim.q_ref, np.zeros_like(self.sim.q_ref), False,
+                   f"grasp of {box} missed: the symbolic state went back to before its approach", (action, box),
+                   retry=True)
+
+    def _plan(self, t: float, t_h: float, first: int, last: int, q: np.ndarray, qd: np.ndarray, at_start: bool,
+              reason: str, event: tuple[int, str], retry: bool = False) -> None:
+        world = self.replanner.believed_world(first, self.belief, t)
+        robot = self.replanner.robot_state(first, q, qd, t_h, at_start)
+        if retry:
+            robot = dataclasses.replace(robot, at_contact=True)
+        result = self.replanner.replan(first, last, world, robot, self.schedule.latest())
+        self.slowest = max(self.slowest, result.latency)
+        if result.failure is not None:
+            self._record(t, f"{reason}: {result.failure}", result.latency, 0, "failed")
+            self.settled_events.add(event)
+            return
+        late = max(0.0, t + result.latency - t_h)
+        segments = tuple(_shifted(s, late) for s in result.segments)
+        self.pending = (t_h, first, last, segments)
+        self._record(t, reason, result.latency, last - first + 1, "retried" if retry else "replanned")
+
+    def apply_pending(self, t: float) -> None:
+        if self.pending is not None and t >= self.pending[0] - 1e-9:
+            t_h, first, last, segments = self.pending
+            self.schedule.splice(t_h, first, last, segments)
+            self.pending = None
+
+    def _record(self, t, reason, latency, replaced, status):
+        self.replans.append({"t": float(t), "reason": reason, "latency": float(latency),
+                             "actions_replaced": int(replaced), "status": status})
+
+
+def execute(plan, scene=None, disturbance: Disturbance | None = None, replan: bool = True,
+            config: ExecutionConfig = ExecutionConfig()) -> ExecutionReport:
+    """Execute ``plan`` (a planner `Plan` or a run folder's `RunData`) on MuJoCo in the world
+    ``disturbance`` describes against ``scene`` (None: the plan's own), observing, believing and, with
+    ``replan``, replanning (module docstring). Returns the `ExecutionReport`."""
+    started = time.perf_counter()
+    run = as_rundata(plan)
+    scene = resolve_scene(run, scene)
+    if scene is None:
+        raise SimError("execute needs the plan's scene (the plan names none)")
+    disturbance = disturbance or Disturbance()
+    disturbance.check_scene(scene)
+    executor = _Executor(plan, scene, disturbance, replan, config)
+    series = _run(executor)
+    sim = executor.sim
+    sim.hold_still(config.sim.settle_time)
+    executed = dataclasses.replace(executor.run, segments=executor.schedule.segments)
+    outcome = evaluate_outcome(executed, scene, sim.state(), sim.contact_log(), sim.plant.free_box_position)
+    tip_error, joint_error = _tracking_errors(executor, *series[:3])
+    return ExecutionReport(
+        success=outcome.success, goals=outcome.goals, boxes=outcome.boxes, contacts=outcome.contacts,
+        replans=pd.DataFrame(executor.replans, columns=list(REPLAN_COLUMNS)),
+        fingertip_error_mean=float(tip_error.mean()), fingertip_error_max=float(tip_error.max()),
+        joint_error_max=float(joint_error.max()), run=executed, outcome=outcome, disturbance=disturbance,
+        t=series[0], q_ref=series[1], q=series[2], box_positions=series[4], wall_time=time.perf_counter() - started)
+
+
+def _run(executor: _Executor):
+    """The stepping loop: command, step, observe, decide, retry missed grasps."""
+    sim, config = executor.sim, executor.config
+    dt = config.sim.timestep
+    every = max(1, int(round(1.0 / (config.observation_rate * dt))))
+    times, q_ref_log, q_log, tips = [], [], [], []
+    boxes: dict[str, list[np.ndarray]] = {name: [] for name in sim.plant.boxes}
+    step = 0
+    while sim.t <= executor.schedule.end + 1e-9:
+        t = sim.t
+        executor.apply_pending(t)
+        q_ref, qd_ref, qdd_ff, held = executor.command_at(t)
+        attempt = sim.command(q_ref, qd_ref, qdd_ff, held)
+        times.append(t)
+        q_ref_log.append(np.array(q_ref))
+        q_log.append(sim.q)
+        tips.append(sim.fingertip_positions())
+        for name, position in sim.box_positions().items():
+            boxes[name].append(position)
+        if attempt is not None and not attempt.grasped:
+            executor.retry(t, attempt.box)
+        sim.step()
+        if step % every == 0:
+            state = sim.state()
+            seen_at = max(0.0, t - executor.disturbance.observation_delay)
+            executor.belief.update(seen_at, executor.observer.observe(t, state.box_poses))
+            if executor.replanner is not None and executor.pending is None:
+                executor.decide(t)
+        step += 1
+    return (np.array(times), np.array(q_ref_log), np.array(q_log), np.array(tips),
+            {name: np.array(values) for name, values in boxes.items()})
+
+
+def _tracking_errors(executor: _Executor, t, q_ref, q):
+    from ..kinematics import frame_pose
+
+    with torch.no_grad():
+        tips_ref = np.stack([frame_pose(executor.robot, torch.from_numpy(q_ref), name)[:, :3, 3].numpy()
+                             for name in FINGERTIPS], 1)
+        tips = np.stack([frame_pose(executor.robot, torch.from_numpy(q), name)[:, :3, 3].numpy()
+                         for name in FINGERTIPS], 1)
+    tips_ref, tips = _world_from_base(executor.sim.plant, tips_ref), _world_from_base(executor.sim.plant, tips)
+    return np.linalg.norm(tips_ref - tips, axis=2).max(axis=1), np.abs(q_ref - q)
+
+
+# ------------------------------------------------------------------------------------------------
+# Seeded episodes
+# ------------------------------------------------------------------------------------------------
+def episode_disturbance(scene, episode_seed: int, magnitude: float | None = None,
+                        disturbance: Disturbance | None = None) -> Disturbance:
+    """The world of one episode: ``disturbance`` as given, else one drawn at ``magnitude`` from the
+    episode's seed (`Disturbance.sample`), else none."""
+    if disturbance is not None:
+        return disturbance
+    if magnitude is None:
+        return Disturbance()
+    return Disturbance.sample(magnitude, np.random.default_rng(episode_seed), scene)
+
+
+def episode_row(episode: int, seed: int, magnitude: float | None, replan: bool, report: ExecutionReport) -> dict:
+    """One row of an episode table: the episode, its world and what the execution measured."""
+    disturbance = report.disturbance
+    offsets = np.array([o[:2] for o in disturbance.box_offsets.values()]) if disturbance.box_offsets else np.zeros((0, 2))
+    return {"episode": episode, "seed": seed, "magnitude": math.nan if magnitude is None else magnitude,
+            "mode": "reactive" if replan else "open loop", "belt_speed_scale": disturbance.belt_speed_scale,
+            "belt_delay": disturbance.belt_delay,
+            "largest_box_offset": float(np.linalg.norm(offsets, axis=1).max()) if len(offsets) else 0.0,
+            **report.summary()}
+
