@@ -176,13 +176,10 @@ def cmd_execute(args: argparse.Namespace) -> int:
         rows = []
         for k in tqdm(range(args.episodes), desc="episodes", file=sys.stderr, dynamic_ncols=True):
             seed = args.seed + k
-            from .sim.tracking import _resolve_scene
-
-            world_scene = scene or _resolve_scene(the_plan, None)
-            disturbance = episode_disturbance(world_scene, seed, args.disturb, fixed)
-            report = execute(the_plan, world_scene, disturbance, replan=not args.open_loop,
+            disturbance = episode_disturbance(scene, seed, args.disturb, fixed)
+            report = execute(the_plan, scene, disturbance, replan=not args.open_loop,
                              config=dataclasses.replace(config, observation_seed=seed))
-            write_execution(folder / f"episode_{k:03d}", report, world_scene)
+            write_execution(report, folder / f"episode_{k:03d}", scene)
             rows.append(episode_row(k, seed, args.disturb, not args.open_loop, report))
             if not report.success:
                 tqdm.write(f"episode {k} (seed {seed}) failed: {'; '.join(report.outcome.failures())}", file=sys.stderr)

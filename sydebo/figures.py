@@ -20,6 +20,7 @@ PAPER_SIZE = {
     "03_scalability": {"table": "experiments/results/scalability/table.parquet"},
     "04_admm_residuals": {"N": 100, "max_iterations": 600},
     "05_tracking": {"N": 100, "dt": 0.01},
+    "06_dynamic_environment": {"table": "experiments/results/execute/episodes.parquet"},
 }
 
 

@@ -14,20 +14,25 @@ A run folder holds
 * ``replay.html`` -- the standalone meshcat replay (`sydebo.viz.write_replay_html`), written when the
   run completes if the scene is known;
 * ``tracking.parquet``/``tracking.csv`` and ``tracking.json`` -- added by `write_tracking`
-  (``python -m sydebo track``).
+  (``python -m sydebo track``);
+* ``execution.json`` -- an execution's folder (`write_execution`, ``python -m sydebo execute``): its
+  summary, disturbance and goal, box, contact and replan tables, beside the ``/sim`` channels (the
+  simulated joints and box poses at 50 Hz, the unintended contacts and the replans, at simulated
+  time) and a ``replay.html`` of what MuJoCo did with the plan as a ghost.
 
 The ``/tf`` channel is Foxglove's own ``foxglove.FrameTransforms`` (JSON schema with its fields): the
 world pose of every robot link and box at the replay's frame rate, the frames `sydebo.playback` gives
 (boxes carried, thrown, on the belt), written when the run completes and its scene is known.
 
-Message times: trajectory channels (``/plan/...``, ``/tf``) use the plan time as log time; solver
+Message times: trajectory channels (``/plan/...``, ``/tf``, ``/sim/...``) use the plan time as log time; solver
 and search channels (``/solver/...``, ``/search/...``, ``/timings``) the wall time since the run
 started. Floats are written with Python's shortest round-trip repr, so reading back is exact; NaN is
 written as ``null``.
 
 `load_run(dir)` returns a `RunRecord`: a dict of pandas DataFrames (``actions``, ``joints``,
 ``gripper``, ``object_poses``, ``contact_forces``, ``residuals``, ``search_events``, ``timings``,
-``summary`` and, when present, ``tracking`` and ``tracking_summary``) with ``.metadata``,
+``summary`` and, when present, ``tracking`` and ``tracking_summary``; an execution's folder
+(`write_execution`) has ``execution``, a dict described in `_execution`) with ``.metadata``,
 ``.complete`` and ``.problems``.
 `load_rundata(dir)` rebuilds the `sydebo.trajectory.RunData`.
 """
@@ -67,6 +72,7 @@ REPLAY_FILE = "replay.html"
 TRACKING_FILE = "tracking.parquet"
 TRACKING_CSV = "tracking.csv"
 TRACKING_JSON = "tracking.json"
+EXECUTION_JSON = "execution.json"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 REQUIRED_FILES = (MCAP_FILE, SUMMARY_FILE, REPLAY_FILE)
 PACKAGES = ("numpy", "torch", "scipy", "pyperplan", "mcap", "pandas", "pyarrow", "meshcat", "mujoco", "sydebo")
@@ -74,6 +80,8 @@ PACKAGES = ("numpy", "torch", "scipy", "pyperplan", "mcap", "pandas", "pyarrow",
 JOINT_COLUMNS = tuple(f"q{i + 1}" for i in range(N_JOINTS))
 VELOCITY_COLUMNS = tuple(f"qd{i + 1}" for i in range(N_JOINTS))
 TORQUE_COLUMNS = tuple(f"tau{i + 1}" for i in range(N_JOINTS))
+SIM_CONTACT_COLUMNS = ("t", "t_end", "action", "geom_a", "geom_b", "depth", "force")
+SIM_REPLAN_COLUMNS = ("t", "reason", "latency", "actions_replaced", "status")
 
 
 class RunRecordError(SydeboError):
@@ -134,6 +142,20 @@ TOPICS: dict[str, tuple[str, dict]] = {
         "wall_time": {"type": "number"}, "kind": {"type": "string"}, "data": {"type": "object"}})),
     "/timings": ("sydebo.Timing", _object("sydebo.Timing", {
         "phase": {"type": "string"}, "seconds": {"type": "number"}, "wall_time": {"type": "number"}})),
+    "/sim/joints": ("sydebo.SimJoints", _object("sydebo.SimJoints", {
+        "t": {"type": "number"}, "q": _vector(N_JOINTS)})),
+    "/sim/boxes": ("sydebo.SimBoxPose", _object("sydebo.SimBoxPose", {
+        "t": {"type": "number"}, "object": {"type": "string"},
+        "position": _object("position", {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}),
+        "orientation": _object("orientation", {"w": {"type": "number"}, "x": {"type": "number"},
+                                               "y": {"type": "number"}, "z": {"type": "number"}})})),
+    "/sim/contacts": ("sydebo.SimContact", _object("sydebo.SimContact", {
+        "t": {"type": "number"}, "t_end": {"type": "number"}, "action": _STRING_OR_NULL,
+        "geom_a": {"type": "string"}, "geom_b": {"type": "string"}, "depth": {"type": "number"},
+        "force": {"type": "number"}})),
+    "/sim/replans": ("sydebo.SimReplan", _object("sydebo.SimReplan", {
+        "t": {"type": "number"}, "reason": {"type": "string"}, "latency": {"type": "number"},
+        "actions_replaced": {"type": "integer"}, "status": {"type": "string"}})),
     # Foxglove's own message type (its JSON schema's fields), so Foxglove's 3-D panel shows the frames
     "/tf": ("foxglove.FrameTransforms", _object("foxglove.FrameTransforms", {
         "transforms": {"type": "array", "items": _object("foxglove.FrameTransform", {
@@ -158,6 +180,8 @@ def _jsonable(value: Any) -> Any:
         return _jsonable(float(value))
     if isinstance(value, (np.integer,)):
         return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
     if isinstance(value, np.ndarray):
         return _jsonable(value.tolist())
     if isinstance(value, dict):
@@ -255,7 +279,8 @@ class RunWriter:
         if self.directory.exists() and any(self.directory.iterdir()) and not overwrite:
             raise RunRecordError(f"run folder {self.directory} is not empty (pass overwrite=True to replace it)")
         self.directory.mkdir(parents=True, exist_ok=True)
-        for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV, TRACKING_JSON):
+        for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV, TRACKING_JSON,
+                     EXECUTION_JSON):
             (self.directory / name).unlink(missing_ok=True)
         compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         self._file = open(self.directory / MCAP_FILE, "wb")
@@ -383,6 +408,22 @@ class RunWriter:
         self._add("/tf", {"transforms": transforms}, t)
         self._maybe_flush()
 
+    def add_execution(self, report: Any) -> None:
+        """The ``/sim`` channels of an execution (`sydebo.sim.ExecutionReport`), at simulated time: the
+        arm's joints and every box's pose at its frame rate, the unintended contacts and the replans."""
+        for f, t in enumerate(report.frame_t.tolist()):
+            self._add("/sim/joints", {"t": t, "q": report.frame_q[f]}, t)
+            for name in sorted(report.frame_boxes):
+                p = report.frame_boxes[name][f].tolist()
+                self._add("/sim/boxes", {"t": t, "object": name, "position": {"x": p[0], "y": p[1], "z": p[2]},
+                                         "orientation": {"w": p[3], "x": p[4], "y": p[5], "z": p[6]}}, t)
+            self._maybe_flush()
+        for row in report.contacts.to_dict("records"):
+            self._add("/sim/contacts", {key: row[key] for key in SIM_CONTACT_COLUMNS}, float(row["t"]))
+        for row in report.replans.to_dict("records"):
+            self._add("/sim/replans", {key: row[key] for key in SIM_REPLAN_COLUMNS}, float(row["t"]))
+        self.flush()
+
     def add_timing(self, phase: str, seconds: float) -> None:
         wall = self._wall()
         self._add("/timings", {"phase": str(phase), "seconds": float(seconds), "wall_time": wall}, wall)
@@ -503,6 +544,39 @@ def write_tracking(directory: str | Path, reports: Iterable[Any]) -> Path:
     document = {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION, "reports": entries}
     (directory / TRACKING_JSON).write_text(json.dumps(_jsonable(document), indent=2) + "\n")
     return directory / TRACKING_FILE
+
+
+def write_execution(report: Any, directory: str | Path, scene: Any = None, *, overwrite: bool = False,
+                    record_config: RecordConfig = RecordConfig()) -> Path:
+    """Write an execution (`sydebo.sim.ExecutionReport`) as a run folder: the plan as it was executed
+    (``/plan`` channels, with every retiming, bend and replan in it), the ``/sim`` channels,
+    ``execution.json`` (the summary, the disturbance, the goal, box, contact and replan tables) and
+    ``replay.html`` showing what MuJoCo did with the plan as a ghost (`sydebo.viz.write_execution_html`).
+    ``scene``: the scene the plan was made for (None: the run's own)."""
+    run = report.run
+    with RunWriter(directory, scene=run.scene, scene_data=run.scene_data, config=run.config, seed=run.seed,
+                   metadata={**run.metadata, "execution": True}, overwrite=overwrite,
+                   record_config=record_config) as writer:
+        for segment in run.segments:
+            writer.add_segment(segment)
+        writer.add_execution(report)
+        scene = scene if scene is not None else writer._scene_object()
+        folder = writer.finish(replay_html=False)
+    document = {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION, "summary": report.summary(),
+                "disturbance": dataclasses.asdict(report.disturbance),
+                **{name: getattr(report, name).to_dict("records") for name in EXECUTION_TABLES}}
+    (folder / EXECUTION_JSON).write_text(json.dumps(_jsonable(document), indent=2) + "\n")
+    if record_config.replay_html:
+        if scene is None:
+            raise RunRecordError("cannot write replay.html: the execution names no scene")
+        from . import viz
+
+        viz.write_execution_html(report, scene, folder / REPLAY_FILE)
+    return folder
+
+
+EXECUTION_TABLES = ("goals", "boxes", "contacts", "replans")
+SIM_TABLES = ("sim_joints", "sim_boxes", "sim_contacts", "sim_replans")  # the /sim channels as read
 
 
 # ------------------------------------------------------------------------------------------------
@@ -633,6 +707,9 @@ def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
     if (directory / TRACKING_FILE).is_file():
         record["tracking"] = _read_table(directory / TRACKING_FILE)
         record["tracking_summary"] = _read_tracking_summary(directory / TRACKING_JSON)
+    sim = {name: record.pop(name) for name in SIM_TABLES}
+    if (directory / EXECUTION_JSON).is_file() or len(sim["sim_joints"]):
+        record["execution"] = _execution(directory / EXECUTION_JSON, sim)
     if not complete:
         warnings.warn(f"run {directory} is incomplete: {'; '.join(problems)}", IncompleteRunWarning, stacklevel=2)
     return record
@@ -644,6 +721,27 @@ def _read_table(path: Path) -> pd.DataFrame:
     if version is not None and int(version) != SCHEMA_VERSION:
         raise RunRecordError(f"{path} has run-record schema version {version}; this sydebo reads version {SCHEMA_VERSION}")
     return table
+
+
+def _execution(path: Path, sim: dict[str, pd.DataFrame]) -> dict[str, Any]:
+    """An execution's record: ``summary`` and ``disturbance`` (dicts), ``goals``, ``boxes``, ``contacts``
+    and ``replans`` (DataFrames) from ``execution.json`` (the MCAP's ``/sim`` channels for the contacts
+    and replans of a run stopped before it was written), and the simulated ``joints`` and ``box_poses``."""
+    execution: dict[str, Any] = {"joints": sim["sim_joints"], "box_poses": sim["sim_boxes"]}
+    contacts, replans = sim["sim_contacts"], sim["sim_replans"]
+    if path.is_file():
+        try:
+            document = json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise RunRecordError(f"{path} is not JSON: {error}") from None
+        if not isinstance(document, dict) or document.get("schema_version") != SCHEMA_VERSION:
+            raise RunRecordError(f"{path} is not an execution record of schema version {SCHEMA_VERSION}")
+        execution.update(summary=document["summary"], disturbance=document["disturbance"],
+                         **{name: pd.DataFrame(document[name]) for name in EXECUTION_TABLES})
+    else:
+        execution.update(summary={}, disturbance={}, goals=pd.DataFrame(columns=["goal", "satisfied", "detail"]),
+                         boxes=pd.DataFrame(columns=["box"]), contacts=contacts, replans=replans)
+    return execution
 
 
 def _read_tracking_summary(path: Path) -> pd.DataFrame:
@@ -710,7 +808,15 @@ def _frames(messages: list[tuple[str, dict]]) -> dict[str, pd.DataFrame]:
     if events.empty:
         events = pd.DataFrame(columns=["wall_time", "kind"])
     timings = pd.DataFrame(by_topic["/timings"], columns=["phase", "seconds", "wall_time"])
-    return {"actions": actions, "joints": joints, "gripper": gripper, "object_poses": poses,
+    sim_joints = pd.DataFrame(np.array([[m["t"], *m["q"]] for m in by_topic["/sim/joints"]]).reshape(-1, 1 + N_JOINTS),
+                              columns=["t", *JOINT_COLUMNS])
+    sim_boxes = pd.DataFrame([{"t": m["t"], "object": m["object"], **m["position"],
+                               **{f"q{k}": v for k, v in m["orientation"].items()}} for m in by_topic["/sim/boxes"]],
+                             columns=["t", "object", "x", "y", "z", "qw", "qx", "qy", "qz"])
+    sim_contacts = pd.DataFrame(by_topic["/sim/contacts"], columns=list(SIM_CONTACT_COLUMNS))
+    sim_replans = pd.DataFrame(by_topic["/sim/replans"], columns=list(SIM_REPLAN_COLUMNS))
+    return {"sim_joints": sim_joints, "sim_boxes": sim_boxes, "sim_contacts": sim_contacts, "sim_replans": sim_replans,
+            "actions": actions, "joints": joints, "gripper": gripper, "object_poses": poses,
             "contact_forces": contact, "residuals": residuals, "search_events": events, "timings": timings}
 
 

@@ -593,10 +593,12 @@ def generate_clutter_scene(n_boxes: int, seed: int = 0, group_size: int = 1) -> 
     )
 
 
-def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) -> Scene:
+def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1, first_y: float = -0.5) -> Scene:
     """A conveyor scene like the paper's: ``n_boxes`` small boxes (red and black alternating by group)
     on a belt at 0.033 m/s, in groups of ``group_size`` that arrive side by side (the nearer box blocks
-    the side approach to the farther one, like the paper's box_1/box_2). Bins as in the built-in scene.
+    the side approach to the farther one, like the paper's box_1/box_2), the first group at ``first_y``
+    (m; further upstream, the robot waits longer for it, and an error in the belt's speed grows into a
+    larger miss). Bins as in the built-in scene.
     """
     if group_size > 2:
         raise ValueError("a 0.4 m belt fits at most two boxes side by side")
@@ -604,11 +606,11 @@ def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) ->
     base = load_scene("conveyor")
     sizes = _group_sizes(n_boxes, group_size)
     # Stretch the belt so that it carries every group, from 5 m downstream of the robot on.
-    upstream_end = 0.5 + len(sizes) * BELT_PITCH + 5.0
+    upstream_end = -first_y + len(sizes) * BELT_PITCH + 5.0
     belt = replace(base.belt, centre=(base.belt.centre[0], (5.0 - upstream_end) / 2), size=(base.belt.size[0], 5.0 + upstream_end))
     boxes = []
     for group, members in enumerate(sizes):
-        y = -0.5 - group * BELT_PITCH
+        y = first_y - group * BELT_PITCH
         colour = "red" if group % 2 == 0 else "black"
         for k in range(members):  # k = 0 is the far lane
             size = RED_BLOCK_SIZE if colour == "red" else BLACK_BOX_SIZE
@@ -624,7 +626,7 @@ def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) ->
             )
     return replace(
         base,
-        name=f"conveyor_{n_boxes}_g{group_size}_s{seed}",
+        name=f"conveyor_{n_boxes}_g{group_size}_s{seed}" + ("" if first_y == -0.5 else f"_y{first_y:g}"),
         description=f"generated conveyor: {n_boxes} boxes in side-by-side groups of {group_size} (seed {seed})",
         belt=belt,
         boxes=tuple(boxes),

@@ -6,6 +6,8 @@
   released at speed flies ballistically until it lands, boxes recorded in a segment's
   ``object_poses`` follow those poses, untouched belt boxes and the belt's stripes move at the belt
   velocity (the frames of `sydebo.playback`).
+* `write_execution_html(report, scene, path)` writes the same page for an execution in MuJoCo
+  (`sydebo.sim.execute`): the arm and the boxes as simulated, the plan as a translucent ghost.
 * `LiveViewer` is the live viewer for notebooks. It starts meshcat's server itself, changed in two
   ways: its web server binds to 127.0.0.1 only (meshcat's own listens on every interface), and it
   exits when the process that started it dies (meshcat starts it in a new session, where it outlives
@@ -46,6 +48,7 @@ BELT_COLOUR = 0x303030
 BIN_COLOUR = 0x8a8f99
 BOX_COLOURS = {"red": 0xd62020, "black": 0x1a1a1a}
 DEFAULT_LINK_COLOUR = 0x888888  # a URDF visual without a material
+GHOST_OPACITY = 0.3  # the plan drawn beside what the simulator did
 
 
 class VizError(SydeboError):
@@ -156,12 +159,7 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
     robot = robot or load_robot(scene.robot.model)
     vis["sydebo"].delete()
     root = vis["sydebo"]
-    for visual_index, visual in enumerate(urdf_shapes(robot.urdf_path, "visual")):
-        origin = visual.origin @ _CYLINDER_FIX if visual.kind == "cylinder" else visual.origin
-        node = root["robot"][visual.link][f"visual_{visual_index}"]
-        colour = DEFAULT_LINK_COLOUR if visual.colour is None else visual.colour
-        node.set_object(_geometry(visual.kind, visual.size), g.MeshLambertMaterial(color=colour))
-        node.set_transform(origin)
+    _draw_robot(root["robot"], robot)
     for table in scene.tables:
         node = root["tables"][table.name]
         node.set_object(g.Box([table.size[0], table.size[1], table.thickness]), g.MeshLambertMaterial(color=TABLE_COLOUR))
@@ -185,10 +183,7 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
             node = root["bins"][bin_.name][part]
             node.set_object(g.Box(list(solid.size)), g.MeshLambertMaterial(color=BIN_COLOUR))
             node.set_transform(base @ yaw_pose(solid.centre))
-    for box in scene.boxes:
-        node = root["boxes"][box.name]
-        node.set_object(g.Box(list(box.size)), g.MeshLambertMaterial(color=BOX_COLOURS.get(box.colour, 0x3060c0)))
-        node.set_transform(yaw_pose(box.position, box.yaw))
+    _draw_boxes(root["boxes"], scene)
     q = np.zeros(robot.nq) if q is None else np.asarray(q, dtype=float)
     for link, transform in playback.link_poses(robot, scene, q[None]).items():
         root["robot"][link].set_transform(transform[0])
@@ -198,23 +193,62 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
     vis["/Cameras/default/rotated/<object>"].set_property("position", [2.2, 1.2, 1.6])
 
 
+def _draw_robot(node, robot: RobotModel, opacity: float = 1.0) -> None:
+    """The robot's URDF visuals under ``node``, one child per link (posed by the caller)."""
+    import meshcat.geometry as g
+
+    for visual_index, visual in enumerate(urdf_shapes(robot.urdf_path, "visual")):
+        origin = visual.origin @ _CYLINDER_FIX if visual.kind == "cylinder" else visual.origin
+        child = node[visual.link][f"visual_{visual_index}"]
+        colour = DEFAULT_LINK_COLOUR if visual.colour is None else visual.colour
+        child.set_object(_geometry(visual.kind, visual.size), _material(colour, opacity))
+        child.set_transform(origin)
+
+
+def _draw_boxes(node, scene, opacity: float = 1.0) -> None:
+    """The scene's boxes under ``node`` at their scene poses."""
+    import meshcat.geometry as g
+
+    for box in scene.boxes:
+        child = node[box.name]
+        child.set_object(g.Box(list(box.size)), _material(BOX_COLOURS.get(box.colour, 0x3060c0), opacity))
+        child.set_transform(yaw_pose(box.position, box.yaw))
+
+
+def _material(colour: int, opacity: float):
+    import meshcat.geometry as g
+
+    if opacity >= 1.0:
+        return g.MeshLambertMaterial(color=colour)
+    return g.MeshLambertMaterial(color=colour, opacity=opacity, transparent=True, depthWrite=False)
+
+
 # ------------------------------------------------------------------------------------------------
 # Replay
 # ------------------------------------------------------------------------------------------------
 def add_replay(vis, run, scene, robot: RobotModel | None = None, config: ReplayConfig = ReplayConfig()) -> int:
     """Add the run's animation to a visualizer whose scene `build_scene` drew; returns the frame count."""
+    times, links, boxes = playback.frames(run, scene, robot, config.fps, config.throw_speed)
+    _animate(vis, times, {("robot", link): poses for link, poses in links.items()}
+             | {("boxes", name): poses for name, poses in boxes.items()}, scene, config)
+    return times.size
+
+
+def _animate(vis, times: np.ndarray, tracks: dict[tuple[str, ...], np.ndarray], scene, config: ReplayConfig) -> None:
+    """An animation of frames at ``times``: each track (a node path under the scene's root -> its
+    poses ``[F, 4, 4]``) posed per frame, the belt's stripes moving at the belt velocity."""
     from meshcat.animation import Animation
 
-    times, links, boxes = playback.frames(run, scene, robot, config.fps, config.throw_speed)
     animation = Animation(default_framerate=config.fps)
     root = vis["sydebo"]
     belt = scene.belt
     for f, t in enumerate(times):
         with animation.at_frame(root, f) as frame:
-            for link, poses in links.items():
-                frame["robot"][link].set_transform(poses[f])
-            for name, poses in boxes.items():
-                frame["boxes"][name].set_transform(poses[f])
+            for path, poses in tracks.items():
+                node = frame
+                for name in path:
+                    node = node[name]
+                node.set_transform(poses[f])
             if belt is not None:
                 shift = (np.array(belt.velocity) * (t - times[0]))
                 along = np.linalg.norm(shift)
@@ -222,7 +256,6 @@ def add_replay(vis, run, scene, robot: RobotModel | None = None, config: ReplayC
                     shift = shift / along * (along % config.belt_stripe_spacing)
                 frame["belt"]["stripes"].set_transform(yaw_pose(shift))
     vis.set_animation(animation, play=config.play, repetitions=1)
-    return times.size
 
 
 def write_replay_html(run_or_plan, scene, path: str | Path, config: ReplayConfig = ReplayConfig(),
@@ -243,6 +276,49 @@ def write_replay_html(run_or_plan, scene, path: str | Path, config: ReplayConfig
     path = Path(path)
     path.write_text(vis.window.static_html())
     return path
+
+
+def write_execution_html(report, scene, path: str | Path, config: ReplayConfig = ReplayConfig(),
+                         robot: RobotModel | None = None) -> Path:
+    """Write the standalone replay page of an execution (`sydebo.sim.ExecutionReport`): the arm and the
+    boxes as MuJoCo moved them (its 50 Hz frames), and the plan as it was commanded as a translucent
+    ghost (arm and boxes, the frames of `sydebo.playback`). Returns the path."""
+    from .scenes import Scene, load_scene
+
+    if scene is None:
+        raise VizError("write_execution_html needs the execution's scene")
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    robot = robot or load_robot(scene.robot.model)
+    times, ghost_links, ghost_boxes = playback.frames(report.run, scene, robot, config.fps, config.throw_speed)
+    frame = np.clip(np.searchsorted(report.frame_t, times - 1e-9), 0, report.frame_t.size - 1)
+    links = playback.link_poses(robot, scene, report.frame_q[frame])
+    boxes = {name: _pose_matrices(poses[frame]) for name, poses in report.frame_boxes.items()}
+    vis = offline_visualizer()
+    build_scene(vis, scene, robot, report.frame_q[0], config)
+    root = vis["sydebo"]
+    _draw_robot(root["ghost"]["robot"], robot, GHOST_OPACITY)
+    _draw_boxes(root["ghost"]["boxes"], scene, GHOST_OPACITY)
+    tracks = {("robot", link): poses for link, poses in links.items()}
+    tracks |= {("boxes", name): poses for name, poses in boxes.items()}
+    tracks |= {("ghost", "robot", link): poses for link, poses in ghost_links.items()}
+    tracks |= {("ghost", "boxes", name): poses for name, poses in ghost_boxes.items()}
+    _animate(vis, times, tracks, scene, config)
+    path = Path(path)
+    path.write_text(vis.window.static_html())
+    return path
+
+
+def _pose_matrices(poses: np.ndarray) -> np.ndarray:
+    """``[F, 7]`` positions and quaternions (w, x, y, z) -> ``[F, 4, 4]`` poses."""
+    import torch
+
+    from .spatial import quaternion_to_matrix
+
+    out = np.tile(np.eye(4), (poses.shape[0], 1, 1))
+    out[:, :3, :3] = quaternion_to_matrix(torch.from_numpy(np.ascontiguousarray(poses[:, 3:]))).numpy()
+    out[:, :3, 3] = poses[:, :3]
+    return out
 
 
 def write_scene_html(scene, path: str | Path, q=None, robot: RobotModel | None = None) -> Path:

@@ -32,6 +32,7 @@ FIGURES = {
     "03_scalability": ("fig7_scalability", (1440, 552)),
     "04_admm_residuals": ("fig9_admm_residuals", (1650, 600)),
     "05_tracking": ("fig8_tracking", (1650, 540)),
+    "06_dynamic_environment": ("dynamic_environment", (1320, 480)),
 }
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -87,7 +88,7 @@ def small_figures(kernel_env, tmp_path_factory):
     (the figure folder, the command's result)."""
     out = tmp_path_factory.mktemp("figures") / "figures"
     done = subprocess.run([sys.executable, "-m", "sydebo", "figures", "--small", "--out", str(out)],
-                          capture_output=True, text=True, timeout=900, env=dict(os.environ))
+                          capture_output=True, text=True, timeout=1500, env=dict(os.environ))
     return out, done
 
 

@@ -44,6 +44,7 @@ bin:
   surface_clearance: 0.05  # release this far beyond the belt's edge
   durations: [2.0, 1.0]
   release_duration: 0.5
+  release_spacing: 0.12    # a block dropped beside the last one (not onto it), along the belt edge within reach
 push:
   approach: 0.225          # pre-push 0.15 - (-0.075) above the stroke start (notes §4.3)
   standoff: 0.06           # the authors' stroke started about 6 cm behind the large box's face

@@ -3,7 +3,9 @@ planning limits' boxes, or, carrying a box, within the contact limits with the b
 
 Warm start: the piece's stage-1 solution (the paper's choice), and, if that does not converge, once more
 the cubic joint-space interpolation inside the boxes (`sydebo.to.cubic_warm_start`): a stage-1 solution
-far outside the velocity box can make ADMM diverge (docs/planner.md).
+far outside the velocity box can make ADMM diverge (docs/planner.md). A converged piece whose RK4 steps
+jump (`OCProblem.integration_error` above ``INTEGRATION_TOLERANCE``: a stage-1 solution that teleports the
+wrist through a singular posture can converge to one) counts as not converged ("unresolved").
 """
 
 from __future__ import annotations
@@ -18,6 +20,11 @@ from ..scenes import box_body
 from ..to import ADMMOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm
 from ..to.contact import ContactConfig, contact_blocks
 from .results import Payload, SegmentSolution, Telemetry
+
+
+# rad: the largest joint-angle difference between one RK4 step and two half steps that a refined piece may
+# show (the paper's scenes stay below 0.03 at dt = 0.05 s; a step that jumps shows 100).
+INTEGRATION_TOLERANCE = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +108,14 @@ def admm(problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor, blocks,
     return result
 
 
+def _status(problem: OCProblem, result) -> str:
+    """The solver's status, or "unresolved" when the converged trajectory jumps within a step (its
+    integration error, `OCProblem.integration_error`, above ``INTEGRATION_TOLERANCE``)."""
+    if result.status[0] == "converged" and float(problem.integration_error(result.x, result.u)[0]) > INTEGRATION_TOLERANCE:
+        return "unresolved"
+    return result.status[0]
+
+
 def refine_segment(piece: SegmentSolution, x0: torch.Tensor, robot: RobotModel, options: ADMMOptions,
                    blocks: Stage2Blocks, telemetry: Telemetry, payload: Payload | None = None) -> SegmentSolution:
     """DDP-ADMM of one arm segment from ``x0`` (module docstring). ``payload``: the arm with the held box
@@ -112,11 +127,12 @@ def refine_segment(piece: SegmentSolution, x0: torch.Tensor, robot: RobotModel, 
     x_init = piece.x.clone()
     x_init[0] = x0  # the stage-1 solution started at the query's nominal state
     result = admm(problem, x_init, piece.u, piece_blocks, options, telemetry)
-    warm_start = "stage1"
-    if result.status[0] != "converged" and set(problem.state_layout) == {"q", "qd"}:
+    warm_start, status = "stage1", _status(problem, result)
+    if status != "converged" and set(problem.state_layout) == {"q", "qd"}:
         telemetry.counts["stage2_cubic_restarts"] += 1
         x_cubic, u_cubic = cubic_warm_start(problem)
         result, warm_start = admm(problem, x_cubic[0], u_cubic[0], piece_blocks, options, telemetry), "cubic"
-    return SegmentSolution(segment, piece.to_mode, result.x[0], result.u[0], float(result.cost[0]), result.status[0],
+        status = _status(problem, result)
+    return SegmentSolution(segment, piece.to_mode, result.x[0], result.u[0], float(result.cost[0]), status,
                            float(result.defect[0]), int(result.admm_iterations[0]), residual_histories(result),
                            limit_excess(robot, result.x[0], result.u[0], limits), warm_start, payload)

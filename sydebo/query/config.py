@@ -125,7 +125,10 @@ class BinConfig:
     bin's open area nearest to the robot base: the footprint shrunk by ``wall_margin`` plus the box's
     half-extent, minus whatever lies within ``surface_clearance`` of a table or belt above the bin. The TCP
     releases ``release_height`` above the rim with the gripper pointing away from the base, pitched down by
-    ``tilt``, after a pre-release ``approach`` straight above with the gripper level."""
+    ``tilt``, after a pre-release ``approach`` straight above with the gripper level. A box dropped into a
+    bin that already holds boxes is released at the nearest point at least ``release_spacing`` from them
+    (0: every box at the same point, as the authors' code does; a box dropped onto another may come to
+    rest above the rim)."""
 
     approach: float = setting("positive")
     release_height: float = setting("non_negative")
@@ -134,6 +137,7 @@ class BinConfig:
     surface_clearance: float = setting("non_negative")
     durations: tuple[float, ...] = setting("durations")
     release_duration: float = setting("positive")
+    release_spacing: float = setting("non_negative", default=0.0)
 
 
 @dataclasses.dataclass(frozen=True)

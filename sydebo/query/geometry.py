@@ -131,12 +131,16 @@ def table_slots(scene: Scene, table: Table, pitch: float, edge_margin: float, re
 # Bins
 # ----------------------------------------------------------------------------------------------
 def bin_release_point(scene: Scene, bin_: Bin, box_half_extent: float, wall_margin: float,
-                      surface_clearance: float, resolution: float = 0.005) -> np.ndarray | None:
+                      surface_clearance: float, resolution: float = 0.005, occupied: np.ndarray | None = None,
+                      spacing: float = 0.0) -> np.ndarray | None:
     """World xy of the point of a bin's open area nearest to the robot base axis, or None if it has none.
 
     Open area: the footprint shrunk by ``wall_margin + box_half_extent`` (a box let go there clears the
     walls), less every point within ``surface_clearance`` of a table or belt that stands above the bin's
-    bottom (the belt overhangs the paper's bins). Found on a grid of ``resolution``."""
+    bottom (the belt overhangs the paper's bins). Found on a grid of ``resolution``. With ``occupied``
+    (``[k, 2]`` world xy of the boxes already in the bin) and ``spacing``, the nearest point at least
+    ``spacing`` from all of them (a box dropped onto another may come to rest above the rim), else the
+    point farthest from them."""
     inset = wall_margin + box_half_extent
     half = np.array(bin_.size[:2]) / 2 - inset
     if np.any(half < 0):
@@ -152,6 +156,12 @@ def bin_release_point(scene: Scene, bin_: Bin, box_half_extent: float, wall_marg
         return None
     points = points[open_]
     distance = np.linalg.norm(points - np.asarray(scene.robot.position[:2]), axis=1)
+    if occupied is not None and len(occupied) and spacing > 0:
+        gap = np.linalg.norm(points[:, None, :] - np.asarray(occupied)[None, :, :2], axis=2).min(axis=1)
+        free = gap >= spacing
+        if not free.any():
+            return points[int(np.argmax(gap))]
+        points, distance = points[free], distance[free]
     return points[int(np.argmin(distance))]
 
 

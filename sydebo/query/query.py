@@ -98,15 +98,20 @@ class GeometricQuery:
                                              t.slot_reach)
         return self._slots[table]
 
-    def release_point(self, bin_: Bin, box: str) -> np.ndarray | None:
+    def release_point(self, bin_: Bin, box: str, world: WorldState | None = None) -> np.ndarray | None:
         """Where (world xy) ``box`` is dropped into ``bin_``: its open area nearest to the base
-        (`geometry.bin_release_point`); None when walls and overhanging surfaces cover it all."""
-        key = (bin_.name, box)
+        (`geometry.bin_release_point`), with ``world`` at least ``bin.release_spacing`` from the boxes
+        already in the bin; None when walls and overhanging surfaces cover it all."""
+        occupied = () if world is None else tuple(
+            (round(float(p.pose[0, 3]), 6), round(float(p.pose[1, 3]), 6))
+            for name, p in sorted(world.boxes.items()) if p.where == bin_.name and name != box)
+        key = (bin_.name, box, occupied)
         if key not in self._release_points:
             config = self.config.bin
             half_extent = max(self.scene.box(box).size[:2]) / 2
-            self._release_points[key] = bin_release_point(self.scene, bin_, half_extent, config.wall_margin,
-                                                          config.surface_clearance)
+            self._release_points[key] = bin_release_point(
+                self.scene, bin_, half_extent, config.wall_margin, config.surface_clearance,
+                occupied=np.array(occupied).reshape(-1, 2), spacing=config.release_spacing)
         return self._release_points[key]
 
     def tcp_pose(self, q: torch.Tensor) -> np.ndarray:

@@ -131,10 +131,10 @@ def _grasp_config(query, mode: str):
     return query.config.top_grasp if mode == "top" else query.config.side_grasp
 
 
-def _release_point(query, draft: Draft, bin_: Bin) -> np.ndarray | None:
-    """The bin's release point for the draft's box (`GeometricQuery.release_point`); the draft fails when
-    the bin has none."""
-    point = query.release_point(bin_, draft.action.box)
+def _release_point(query, draft: Draft, bin_: Bin, spread: bool = False) -> np.ndarray | None:
+    """The bin's release point for the draft's box (`GeometricQuery.release_point`; ``spread``: away from
+    the boxes already in the bin); the draft fails when the bin has none."""
+    point = query.release_point(bin_, draft.action.box, draft.world if spread else None)
     if point is None:
         draft.fail(f"{bin_.name} has no open area for {draft.action.box} (walls and overhanging surfaces cover it)")
     return point
@@ -261,7 +261,7 @@ def sketch_bin(query, draft: Draft) -> None:
     if config is None or held is None:
         return
     bin_ = find_bin(query.scene, action.place)
-    point = _release_point(query, draft, bin_)
+    point = _release_point(query, draft, bin_, spread=True)
     if point is None:
         return
     outward = radial(query.scene, point)

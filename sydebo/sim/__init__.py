@@ -4,7 +4,7 @@ tracking, disturbances and the outcome of an execution.
 * `plant`: the MuJoCo model of the robot and the scene in a disturbed world (`build_model`, `SimModel`,
   `SimConfig`), the controller's own model (`ControllerModel`) and MuJoCo helpers (`free_acceleration`).
 * `disturbance`: how the true world differs from the planner's scene (`Disturbance`) and what an
-  executor observes of it (`BoxObserver`).
+  executor observes of it (`BoxObserver`); the ranges seeded episodes draw from (`SampleRanges`).
 * `simulation`: the plant driven step by step -- command, step, observe (`Simulation`, `SimState`).
 * `tracking`: a plan executed at 1 kHz with inverse-dynamics PD (with and without the plan's
   feed-forward), its joint and fingertip errors per segment and its outcome (`track`, `TrackingReport`,
@@ -13,7 +13,8 @@ tracking, disturbances and the outcome of an execution.
   (`Outcome`, `evaluate_outcome`).
 * `belief`, `replan`, `executor`: reactive execution -- observe the boxes, believe where they are and
   how fast the belt runs, and replan the remainder when the next grasp or push would miss
-  (`execute`, `ExecutionConfig`, `ExecutionReport`).
+  (`execute`, `ExecutionConfig`, `ExecutionReport`), in seeded episodes (`episode_disturbance`,
+  `episode_row`); `deform` bends a grasp to meet a box that is not where the plan expects it.
 
 The MuJoCo layer does not load the optimiser, the planner or the search: `execute` (which replans with
 them) is imported on first use. See docs/sim.md.
@@ -21,7 +22,7 @@ them) is imported on first use. See docs/sim.md.
 
 import importlib
 
-from .disturbance import BoxObserver, Disturbance
+from .disturbance import BoxObserver, Disturbance, SampleRanges
 from .errors import SimError
 from .outcome import Outcome, check_goals, evaluate_outcome, goal_holds
 from .plant import (BELT_MASS, FINGERTIPS, HAND, ControllerModel, SimConfig, SimModel, build_model,
@@ -29,7 +30,8 @@ from .plant import (BELT_MASS, FINGERTIPS, HAND, ControllerModel, SimConfig, Sim
 from .simulation import Contact, GraspAttempt, SimState, Simulation, StepResult
 from .tracking import Reference, TrackingReport, reference, track, track_run
 
-_REACTIVE = {"execute": "executor", "ExecutionConfig": "executor", "ExecutionReport": "executor", "Replanner": "replan"}
+_REACTIVE = {"execute": "executor", "ExecutionConfig": "executor", "ExecutionReport": "executor",
+             "episode_disturbance": "executor", "episode_row": "executor", "Replanner": "replan"}
 
 
 def __getattr__(name: str):
@@ -38,7 +40,8 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["BELT_MASS", "ExecutionConfig", "ExecutionReport", "Replanner", "execute", "BoxObserver", "Contact", "ControllerModel", "Disturbance",
-           "FINGERTIPS", "GraspAttempt", "HAND", "Outcome", "Reference", "SimConfig", "SimError",
-           "SimModel", "SimState", "Simulation", "StepResult", "TrackingReport", "build_model", "check_goals",
-           "evaluate_outcome", "free_acceleration", "goal_holds", "reference", "track", "track_run"]
+__all__ = ["BELT_MASS", "BoxObserver", "Contact", "ControllerModel", "Disturbance", "ExecutionConfig", "ExecutionReport",
+           "FINGERTIPS", "GraspAttempt", "HAND", "Outcome", "Reference", "Replanner", "SampleRanges", "SimConfig",
+           "SimError", "SimModel", "SimState", "Simulation", "StepResult", "TrackingReport", "build_model",
+           "check_goals", "episode_disturbance", "episode_row", "evaluate_outcome", "execute", "free_acceleration",
+           "goal_holds", "reference", "track", "track_run"]

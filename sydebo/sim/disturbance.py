@@ -22,7 +22,7 @@ field                       default      meaning
 `Disturbance.from_dict` and `Disturbance.load` read it from a mapping or a YAML file with the package's
 settings loader (`sydebo.config`: unknown keys and out-of-range values are a `ConfigError` naming the
 file, line, key and what was expected); `Disturbance.sample` draws one of a given magnitude;
-`Disturbance.check_scene` refuses box names the scene lacks.
+`Disturbance.check_scene` refuses box names the scene lacks. `SampleRanges` holds the ranges drawn from.
 """
 
 from __future__ import annotations
@@ -39,11 +39,20 @@ from ..config import load, setting, to_mapping, validate
 from ..errors import ConfigError
 from .errors import SimError
 
-# The ranges `Disturbance.sample` draws from at magnitude 1 (each scaled linearly by the magnitude).
-SAMPLE_BELT_SPEED_SPREAD = 0.2  # belt speed scale uniform in 1 +- this
-SAMPLE_BELT_DELAY = 0.5  # s: belt delay uniform in [0, this]
-SAMPLE_BOX_SHIFT = 0.02  # m: every box shifted by a distance uniform in [0, this], in a uniform direction
-SAMPLE_BOX_YAW = math.radians(5.0)  # rad: and turned by a yaw uniform in +- this
+@dataclasses.dataclass(frozen=True)
+class SampleRanges:
+    """The ranges `Disturbance.sample` draws from at magnitude 1 (each scaled linearly by the magnitude):
+    ``belt_speed_spread``: belt speed scale uniform in 1 +- this; ``belt_delay`` (s): uniform in [0, this];
+    ``box_shift`` (m): every box shifted by a distance uniform in [0, this] in a uniform direction;
+    ``box_yaw`` (rad): and turned by a yaw uniform in +- this. YAML-loadable (`sydebo.config.load`)."""
+
+    belt_speed_spread: float = setting("non_negative", default=0.2)
+    belt_delay: float = setting("non_negative", default=0.5)
+    box_shift: float = setting("non_negative", default=0.02)
+    box_yaw: float = setting("non_negative", default=math.radians(5.0))
+
+    def __post_init__(self):
+        validate(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,24 +97,26 @@ class Disturbance:
                               f"{', '.join(names)})", key="box_offsets")
 
     @classmethod
-    def sample(cls, magnitude: float, rng: np.random.Generator, scene) -> "Disturbance":
-        """One disturbance drawn with ``rng``. At ``magnitude`` 1: belt speed scale uniform in 1 +- 0.2
-        and belt delay uniform in [0, 0.5] s (only for a scene with a belt), and every box shifted in a
-        direction uniform on the circle by a distance uniform in [0, 2 cm], and turned by a yaw uniform
-        in +- 5 degrees; every range scales linearly with ``magnitude`` (0: no disturbance). Masses,
-        damping and observations are left nominal (set them with `dataclasses.replace`)."""
+    def sample(cls, magnitude: float, rng: np.random.Generator, scene,
+               ranges: SampleRanges = SampleRanges()) -> "Disturbance":
+        """One disturbance drawn with ``rng``. At ``magnitude`` 1 with the default ``ranges``: belt speed
+        scale uniform in 1 +- 0.2 and belt delay uniform in [0, 0.5] s (only for a scene with a belt), and
+        every box shifted in a direction uniform on the circle by a distance uniform in [0, 2 cm], and
+        turned by a yaw uniform in +- 5 degrees; every range scales linearly with ``magnitude`` (0: no
+        disturbance). Masses, damping and observations are left nominal (set them with
+        `dataclasses.replace`)."""
         if isinstance(magnitude, bool) or not isinstance(magnitude, (int, float)) or not magnitude >= 0:
             raise ConfigError(key="magnitude", expected="a disturbance magnitude >= 0", got=magnitude)
         fields: dict[str, Any] = {}
         if scene.belt is not None:
-            spread = SAMPLE_BELT_SPEED_SPREAD * magnitude
+            spread = ranges.belt_speed_spread * magnitude
             fields["belt_speed_scale"] = max(0.0, 1.0 + float(rng.uniform(-spread, spread)))
-            fields["belt_delay"] = float(rng.uniform(0.0, SAMPLE_BELT_DELAY * magnitude))
+            fields["belt_delay"] = float(rng.uniform(0.0, ranges.belt_delay * magnitude))
         offsets = {}
         for box in scene.boxes:
             direction = float(rng.uniform(0.0, 2 * math.pi))
-            distance = float(rng.uniform(0.0, SAMPLE_BOX_SHIFT * magnitude))
-            yaw = float(rng.uniform(-SAMPLE_BOX_YAW * magnitude, SAMPLE_BOX_YAW * magnitude))
+            distance = float(rng.uniform(0.0, ranges.box_shift * magnitude))
+            yaw = float(rng.uniform(-ranges.box_yaw * magnitude, ranges.box_yaw * magnitude))
             offsets[box.name] = (distance * math.cos(direction), distance * math.sin(direction), yaw)
         return cls(box_offsets=offsets, **fields)
 

@@ -49,7 +49,7 @@ from ..robot import load_robot
 from ..symbolic import fact_arguments, fact_predicate
 from ..trajectory import RunData, Segment, as_rundata
 from .belief import Belief
-from .disturbance import BoxObserver, Disturbance
+from .disturbance import BoxObserver, Disturbance, SampleRanges
 from .errors import SimError
 from .outcome import Outcome, evaluate_outcome
 from .plant import FINGERTIPS, SimConfig
@@ -61,6 +61,7 @@ from .tracking import resolve_scene, _world_from_base, hold_end, reference
 REPLAN_COLUMNS = ("t", "reason", "latency", "actions_replaced", "status")
 EPISODE_ENDS = ("release", "throw", "push")  # the actions that end a box's episode
 GRIPPER_PIECES = ("close", "open")  # pieces in contact with a box: no hand-over there
+FRAME_RATE = 50.0  # Hz: the frames of the arm and the boxes kept for replay
 REST_SPEED = 0.05  # rad/s: a knot this slow is at rest (a refined piece ends within ADMM's tolerance of rest)
 
 
@@ -94,8 +95,10 @@ class ExecutionReport:
     ``goals`` (goal, satisfied, detail), ``boxes`` (box, planned_x/y/z, sim_x/y/z, error, ...),
     ``contacts`` (the unintended ones: t, geom_a, geom_b, depth, force, ...), ``replans`` (t, reason,
     latency, actions_replaced, status). Tracking errors (commanded minus simulated, of the plan as it
-    was executed: ``run``): ``fingertip_error_mean``/``max`` (m), ``joint_error_max`` (rad). The time
-    series (one row per 1 ms step) are kept for plots."""
+    was executed: ``run``): ``fingertip_error_mean``/``max`` (m), ``joint_error_max`` (rad). Kept for plots
+    and replay: ``t``, ``q_ref``, ``q`` at every simulator step, and the frames ``frame_t``, ``frame_q``
+    ``[F, 7]`` and ``frame_boxes`` (box name -> ``[F, 7]`` position and quaternion w, x, y, z) at
+    ``FRAME_RATE``, the last one after the settling time."""
 
     success: bool
     goals: pd.DataFrame
@@ -111,7 +114,9 @@ class ExecutionReport:
     t: np.ndarray
     q_ref: np.ndarray
     q: np.ndarray
-    box_positions: dict[str, np.ndarray]
+    frame_t: np.ndarray
+    frame_q: np.ndarray
+    frame_boxes: dict[str, np.ndarray]
     wall_time: float
 
     def summary(self) -> dict[str, Any]:
@@ -144,7 +149,7 @@ class _Schedule:
     def __init__(self, run: RunData):
         self.segments = list(run.segments)
         self.actions = list(range(len(self.segments)))
-        self.template = run
+        self._hint = 0
 
     @property
     def end(self) -> float:
@@ -152,9 +157,14 @@ class _Schedule:
 
     def index_at(self, t: float) -> int | None:
         """The segment running at ``t`` (None between segments and after the last)."""
+        hint = self._hint
+        if hint < len(self.segments) and self.segments[hint].t_start <= t + 1e-9 <= self.segments[hint].t_end + 2e-9 \
+                and (hint + 1 == len(self.segments) or self.segments[hint + 1].t_start > t + 1e-9):
+            return hint  # the stepping loop asks about consecutive times
         starts = [segment.t_start for segment in self.segments]
         i = int(np.searchsorted(starts, t + 1e-9, side="right")) - 1
         if i >= 0 and t <= self.segments[i].t_end + 1e-9:
+            self._hint = i
             return i
         return None
 
@@ -507,30 +517,47 @@ def execute(plan, scene=None, disturbance: Disturbance | None = None, replan: bo
     scene = resolve_scene(run, scene)
     if scene is None:
         raise SimError("execute needs the plan's scene (the plan names none)")
+    _check_scene(run, scene)
     disturbance = disturbance or Disturbance()
     disturbance.check_scene(scene)
     executor = _Executor(plan, scene, disturbance, replan, config)
     series = _run(executor)
     sim = executor.sim
     sim.hold_still(config.sim.settle_time)
+    series[3].append(_frame(sim))
     executed = dataclasses.replace(executor.run, segments=executor.schedule.segments)
     outcome = evaluate_outcome(executed, scene, sim.state(), sim.contact_log(), sim.plant.free_box_position)
     tip_error, joint_error = _tracking_errors(executor, *series[:3])
+    frame_t = np.array([f[0] for f in series[3]])
     return ExecutionReport(
         success=outcome.success, goals=outcome.goals, boxes=outcome.boxes, contacts=outcome.contacts,
         replans=pd.DataFrame(executor.replans, columns=list(REPLAN_COLUMNS)),
         fingertip_error_mean=float(tip_error.mean()), fingertip_error_max=float(tip_error.max()),
         joint_error_max=float(joint_error.max()), run=executed, outcome=outcome, disturbance=disturbance,
-        t=series[0], q_ref=series[1], q=series[2], box_positions=series[4], wall_time=time.perf_counter() - started)
+        t=series[0], q_ref=series[1], q=series[2], frame_t=frame_t, frame_q=np.array([f[1] for f in series[3]]),
+        frame_boxes={name: np.array([f[2][name] for f in series[3]]) for name in sim.plant.boxes},
+        wall_time=time.perf_counter() - started)
+
+
+def _check_scene(run: RunData, scene) -> None:
+    """Refuse a plan whose actions name objects the scene lacks (a plan made for another scene)."""
+    known = {scene.robot.name, *(b.name for b in scene.boxes), *(t.name for t in scene.tables),
+             *(b.name for b in scene.bins), *([scene.belt.name] if scene.belt is not None else [])}
+    named = {name for segment in run.segments for name in fact_arguments(segment.action)}
+    missing = sorted(named - known)
+    if missing:
+        raise SimError(f"the plan was made for scene {run.scene or 'unnamed'!r}: its actions name "
+                       f"{', '.join(missing)}, which scene {scene.name!r} lacks")
 
 
 def _run(executor: _Executor):
-    """The stepping loop: command, step, observe, decide, retry missed grasps."""
+    """The stepping loop: command, step, observe, decide, retry missed grasps. Returns the commanded and
+    simulated joints at every step and the frames (the arm and every box's pose) at ``FRAME_RATE``."""
     sim, config = executor.sim, executor.config
     dt = config.sim.timestep
     every = max(1, int(round(1.0 / (config.observation_rate * dt))))
-    times, q_ref_log, q_log, tips = [], [], [], []
-    boxes: dict[str, list[np.ndarray]] = {name: [] for name in sim.plant.boxes}
+    every_frame = max(1, int(round(1.0 / (FRAME_RATE * dt))))
+    times, q_ref_log, q_log, frames = [], [], [], []
     step = 0
     while sim.t <= executor.schedule.end + 1e-9:
         t = sim.t
@@ -538,11 +565,10 @@ def _run(executor: _Executor):
         q_ref, qd_ref, qdd_ff, held = executor.command_at(t)
         attempt = sim.command(q_ref, qd_ref, qdd_ff, held)
         times.append(t)
-        q_ref_log.append(np.array(q_ref))
+        q_ref_log.append(sim.q_ref)
         q_log.append(sim.q)
-        tips.append(sim.fingertip_positions())
-        for name, position in sim.box_positions().items():
-            boxes[name].append(position)
+        if step % every_frame == 0:
+            frames.append(_frame(sim))
         if attempt is not None and not attempt.grasped:
             executor.retry(t, attempt.box)
         sim.step()
@@ -553,8 +579,11 @@ def _run(executor: _Executor):
             if executor.replanner is not None and executor.pending is None:
                 executor.decide(t)
         step += 1
-    return (np.array(times), np.array(q_ref_log), np.array(q_log), np.array(tips),
-            {name: np.array(values) for name, values in boxes.items()})
+    return np.array(times), np.array(q_ref_log), np.array(q_log), frames
+
+
+def _frame(sim: Simulation) -> tuple[float, np.ndarray, dict[str, np.ndarray]]:
+    return sim.t, sim.q, {name: sim.data.qpos[box["qpos"]: box["qpos"] + 7].copy() for name, box in sim.plant.boxes.items()}
 
 
 def _tracking_errors(executor: _Executor, t, q_ref, q):
@@ -573,14 +602,14 @@ def _tracking_errors(executor: _Executor, t, q_ref, q):
 # Seeded episodes
 # ------------------------------------------------------------------------------------------------
 def episode_disturbance(scene, episode_seed: int, magnitude: float | None = None,
-                        disturbance: Disturbance | None = None) -> Disturbance:
+                        disturbance: Disturbance | None = None, ranges: SampleRanges = SampleRanges()) -> Disturbance:
     """The world of one episode: ``disturbance`` as given, else one drawn at ``magnitude`` from the
-    episode's seed (`Disturbance.sample`), else none."""
+    episode's seed within ``ranges`` (`Disturbance.sample`), else none."""
     if disturbance is not None:
         return disturbance
     if magnitude is None:
         return Disturbance()
-    return Disturbance.sample(magnitude, np.random.default_rng(episode_seed), scene)
+    return Disturbance.sample(magnitude, np.random.default_rng(episode_seed), scene, ranges)
 
 
 def episode_row(episode: int, seed: int, magnitude: float | None, replan: bool, report: ExecutionReport) -> dict:

@@ -25,7 +25,7 @@ from typing import Callable
 import torch
 
 from .costs import QuadraticCost
-from .models import ArmModel, DynamicsModel
+from .models import ArmModel, DynamicsModel, LinearModel
 
 # Paper-code weights for free motion (notes §5.4/§9), position block then velocity block.
 PAPER_Q = (1000.0, 100.0)
@@ -204,6 +204,24 @@ class OCProblem:
         if component not in layout:
             raise ValueError(f"mode {self.mode!r} has no {variable} component {component!r}; it has {sorted(layout)}")
         return layout[component]
+
+    def integration_error(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """How far one step of the model is from two half steps (step doubling), at the worst knot:
+        ``[B]``, the inf-norm over the configuration ("q" when the layout has it, else all of x). An
+        optimiser may find controls under which a coarse explicit step jumps (a stiff wrist near a
+        singular posture: a joint turning 2 rad in one 50 ms RK4 step with slow knots on both sides);
+        the trajectory is then consistent with the discrete model but not with the robot. Needs a model
+        that integrates over dt (not a discrete `LinearModel`)."""
+        if isinstance(self.model, LinearModel):
+            raise ValueError("integration_error needs a model that integrates over dt; a LinearModel is discrete")
+        x = self.check_trajectory(x, "x", self.N + 1, self.nx)
+        u = self.check_trajectory(u, "u", self.N, self.nu)
+        part = self.state_layout.get("q", slice(0, self.nx))
+        dt = self.dt[:, None]
+        with torch.no_grad():
+            full = self.model.step(x[:, :-1], u, dt)
+            halves = self.model.step(self.model.step(x[:, :-1], u, dt / 2), u, dt / 2)
+        return (full - halves)[..., part].abs().amax((1, 2))
 
     def cost_of(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """J of trajectories x ``[B, N+1, nx]``, u ``[B, N, nu]`` -> ``[B]``."""

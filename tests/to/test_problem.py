@@ -105,3 +105,30 @@ def test_explicit_models_need_weights():
     model = LinearModel(torch.eye(2, dtype=DT), torch.ones(2, 1, dtype=DT))
     with pytest.raises(ValueError, match="Q, R and Qf are required"):
         OCProblem(None, torch.zeros(2, dtype=DT), torch.ones(2, dtype=DT), 5, 0.1, model=model)
+
+
+def test_integration_error_is_rk4_local_error_and_flags_a_jumping_step(robot):
+    """Step doubling measures RK4's local error: O(dt^5) on a smooth rollout (halving dt divides it by
+    ~32), and a step whose controls make the explicit step jump stands out by orders of magnitude."""
+    from sydebo import dynamics
+
+    torch.manual_seed(0)
+    q0 = torch.tensor([0.3, 0.5, -0.2, -1.2, 0.1, 0.8, 0.0], dtype=torch.float64)
+    x0 = torch.cat((q0, torch.zeros(7, dtype=torch.float64)))
+    errors = []
+    for dt in (0.05, 0.025):
+        N = int(round(0.2 / dt))
+        u = dynamics.gravity_torques(robot, q0).expand(N, 7) + 0.5 * torch.sin(torch.arange(N)[:, None] * dt * 10.0
+                                                                                 + torch.arange(7))
+        x = [x0]
+        for k in range(N):
+            x.append(dynamics.rk4_step(robot, x[-1], u[k], torch.tensor(dt, dtype=torch.float64)))
+        problem = OCProblem(robot, x0, x[-1], N, dt)
+        errors.append(float(problem.integration_error(torch.stack(x)[None], u[None])[0]))
+    assert 16 < errors[0] / errors[1] < 64
+    assert errors[0] < 1e-3
+    kick = dynamics.gravity_torques(robot, q0).clone()
+    kick[6] += 100.0  # the wrist's small inertia: a 50 ms RK4 step under this torque no longer resolves it
+    problem = OCProblem(robot, x0, x0, 1, 0.05)
+    x = torch.stack((x0, dynamics.rk4_step(robot, x0, kick, torch.tensor(0.05, dtype=torch.float64))))[None]
+    assert float(problem.integration_error(x, kick[None, None])[0]) > 1.0

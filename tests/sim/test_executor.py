@@ -1,0 +1,137 @@
+"""Reactive execution (sydebo.sim.execute): open loop against reactive on a belt that runs faster than
+planned, the schedule edits it makes, its records, and its bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from sydebo.config import load
+from sydebo.errors import ConfigError
+from sydebo.sim import Disturbance, ExecutionConfig, SimError, execute
+from sydebo.sim.episodes import Episode, episode_grid, run_episode
+
+QUICK_CONFIG = "experiments/configs/planner_quick.yaml"
+
+
+@pytest.fixture(scope="module")
+def upstream_scene():
+    """One box 0.9 m upstream on the belt: the plan waits about 14 s for it, so a belt 20 % fast brings it
+    about 9 cm early, far outside the gripper."""
+    from sydebo.scenes import generate_conveyor_scene
+
+    return generate_conveyor_scene(1, seed=0, first_y=-0.9)
+
+
+@pytest.fixture(scope="module")
+def upstream_plan(upstream_scene, robot):
+    from sydebo.planner import PlannerConfig, plan
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = plan(upstream_scene, config=PlannerConfig.load(QUICK_CONFIG), robot=robot)
+    finally:
+        torch.set_num_threads(threads)
+    assert result.solved, result.explain()
+    return result
+
+
+@pytest.fixture(scope="module")
+def fast_belt_runs(upstream_plan, upstream_scene):
+    fast = Disturbance(belt_speed_scale=1.2)
+    return {replan: execute(upstream_plan, upstream_scene, fast, replan=replan) for replan in (False, True)}
+
+
+def test_a_fast_belt_fails_open_loop_and_the_reactive_executor_recovers(fast_belt_runs):
+    open_loop, reactive = fast_belt_runs[False], fast_belt_runs[True]
+    assert not open_loop.success
+    assert not open_loop.goals["satisfied"].all()  # its goal, not only a contact: the box is missed
+    assert open_loop.replans.empty
+    assert reactive.success, reactive.outcome.failures()
+    assert reactive.goals["satisfied"].all()
+    ran = reactive.replans[reactive.replans["status"] != "skipped"]
+    assert len(ran) >= 1
+    assert list(reactive.replans.columns) == ["t", "reason", "latency", "actions_replaced", "status"]
+    assert (ran["latency"] >= 0).all() and (ran["latency"] < 30).all()
+
+
+def test_the_reactive_grasp_meets_the_box_where_it_is(fast_belt_runs, upstream_plan):
+    """The executed plan (the schedule after its edits) grasps when the box, early by the belt's 20 %,
+    is under the gripper: the grasp starts earlier than planned."""
+    planned = {s.action: s for s in upstream_plan.segments}
+    executed = {s.action: s for s in fast_belt_runs[True].run.segments}
+    grasp = next(a for a in planned if a.startswith("(grasp"))
+    assert executed[grasp].t_start < planned[grasp].t_start - 1.0
+    report = fast_belt_runs[True]
+    assert report.boxes.loc[0, "sim_z"] < 0.72  # below the bin's rim: it went in
+    assert report.fingertip_error_max < 0.05
+
+
+def test_the_execution_record_round_trips(fast_belt_runs, upstream_scene, tmp_path):
+    from sydebo.records import load_run, write_execution
+
+    report = fast_belt_runs[True]
+    folder = write_execution(report, tmp_path / "episode", upstream_scene)
+    record = load_run(folder)
+    execution = record["execution"]
+    assert execution["summary"]["success"] is True
+    assert execution["replans"]["status"].tolist() == report.replans["status"].tolist()
+    assert execution["goals"]["satisfied"].all()
+    joints = execution["joints"]
+    np.testing.assert_array_equal(joints[[f"q{i + 1}" for i in range(7)]].to_numpy(), report.frame_q)
+    poses = execution["box_poses"]
+    assert set(poses["object"]) == {"box_0"} and len(poses) == len(report.frame_t)
+    assert execution["disturbance"]["belt_speed_scale"] == 1.2
+    assert len(record["actions"]) == len(report.run.segments)  # the plan as executed
+    html = (folder / "replay.html").read_text()
+    assert "MeshCat.Viewer" in html and "ghost" in html
+
+
+def test_the_execution_replay_shows_the_simulated_arm_and_the_ghost(fast_belt_runs, upstream_scene, tmp_path):
+    from browser import colour_pixels, screenshot
+    from sydebo import viz
+
+    page = viz.write_execution_html(fast_belt_runs[True], upstream_scene, tmp_path / "replay.html",
+                                    viz.ReplayConfig(play=False))
+    counts = colour_pixels(screenshot(page, tmp_path / "replay.png"))
+    assert counts["orange"] > 500 and counts["red"] > 20, counts
+
+
+def test_open_loop_and_undisturbed_executions_need_no_replan(upstream_plan, upstream_scene):
+    report = execute(upstream_plan, upstream_scene, Disturbance(), replan=True)
+    assert report.success, report.outcome.failures()
+    assert report.replans.empty
+
+
+def test_episodes_share_their_worlds_across_modes(upstream_scene):
+    grid = episode_grid([0.0, 1.0], ["open loop", "reactive"], 2, seed=5)
+    assert [(e.magnitude, e.mode, e.seed) for e in grid[:4]] == [
+        (0.0, "open loop", 5), (0.0, "open loop", 6), (0.0, "reactive", 5), (0.0, "reactive", 6)]
+    with pytest.raises(ValueError, match="mode must be one of"):
+        Episode(0, 0, 1.0, "closed loop")
+
+
+def test_an_episode_is_reproduced_by_its_seed(upstream_plan, upstream_scene):
+    episode = Episode(0, 3, 1.0, "open loop")
+    first, second = (run_episode(upstream_plan, upstream_scene, episode) for _ in range(2))
+    assert first.disturbance == second.disturbance
+    np.testing.assert_array_equal(first.q, second.q)
+
+
+def test_bad_input_is_a_clear_error(upstream_plan, upstream_scene, two_box_plan, tmp_path):
+    with pytest.raises(ConfigError, match="observation_rate"):
+        ExecutionConfig(observation_rate=-1.0)
+    bad = tmp_path / "execution.yaml"
+    bad.write_text("observation_rate: 20\nreplan_everything: true\n")
+    with pytest.raises(ConfigError, match="replan_everything"):
+        load(ExecutionConfig, bad)
+    with pytest.raises(ConfigError, match="box_9"):
+        execute(upstream_plan, upstream_scene, Disturbance(box_offsets={"box_9": (0.0, 0.0, 0.0)}))
+    with pytest.raises(SimError, match="made for"):
+        execute(two_box_plan, upstream_scene)  # a plan from another scene
+    with pytest.raises(SimError, match="no segments"):
+        execute(dataclasses.replace(upstream_plan, segments=[]), upstream_scene)
