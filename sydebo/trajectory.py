@@ -39,6 +39,9 @@ from .errors import SydeboError
 
 N_JOINTS = 7
 POSE_SIZE = 7  # xyz + quaternion (w, x, y, z)
+# The interactions (a piece's ``mode`` in ``Segment.info["pieces"]``, `sydebo.query.INTERACTIONS`) in which
+# the action's box moves with the gripper.
+CARRYING = frozenset({"hold", "throw"})
 
 
 class TrajectoryError(SydeboError):

@@ -12,6 +12,7 @@ from ..robot import RobotModel
 from ..search import SearchConfig
 from ..to import MODES as TO_MODES
 from ..to import ADMMOptions, DDPOptions
+from ..trajectory import CARRYING
 
 # The optimiser mode each query interaction is solved in where its own mode is not built: stage 1 batches
 # arm-only DDP (the paper's plain DDP edge costs), so there every interaction is free arm motion.
@@ -19,8 +20,6 @@ STAND_IN_MODES = {"free": "free", "hold": "free", "push": "free", "throw": "free
 # Interactions that stage 2 solves in their own contact mode of `sydebo.to.contact`. Hold and throw stay
 # arm-only there, with the held box merged into the arm (`sydebo.planner.stage2`).
 STAGE2_CONTACT_MODES = ("push",)
-# Interactions in which the action's box moves with the gripper.
-CARRYING = frozenset({"hold", "throw"})
 
 
 @dataclasses.dataclass(frozen=True)

@@ -61,6 +61,20 @@ class Belief:
 
     def belt_velocity(self) -> np.ndarray:
         """The belt's velocity [3] (m/s): the slope fitted to the riding boxes, else the prior."""
+        velocity, span = self._fit()
+        return self.prior.copy() if velocity is None or span < self.min_span else velocity
+
+    def belt_settled(self) -> bool:
+        """Whether the belt velocity is known well enough to act on: fitted over a full window, and
+        running (at least half the planned speed: a belt that has not started yet, or is starting within
+        the window, gives a slope that predicts its boxes far too late)."""
+        velocity, span = self._fit()
+        if velocity is None or span < 0.95 * self.window:
+            return False
+        return float(np.linalg.norm(velocity)) >= 0.5 * float(np.linalg.norm(self.prior))
+
+    def _fit(self) -> tuple[np.ndarray | None, float]:
+        """(the least-squares velocity of the riding boxes or None, the time span it is fitted over)."""
         numerator, denominator, span = np.zeros(3), 0.0, 0.0
         for name, track in self._tracks.items():
             if len(track) < 2 or not self.rides(name):
@@ -71,11 +85,11 @@ class Belief:
             numerator += centred @ (positions - positions.mean(0))
             denominator += float(centred @ centred)
             span = max(span, float(times[-1] - times[0]))
-        if span < self.min_span or denominator <= 0:
-            return self.prior.copy()
+        if denominator <= 0:
+            return None, span
         velocity = numerator / denominator
         velocity[2] = 0.0
-        return velocity
+        return velocity, span
 
     def position(self, name: str, t: float) -> np.ndarray:
         """Where the box is believed to be at time ``t`` [3]."""

@@ -7,14 +7,18 @@ seeded at q_g, and the joint trajectory is bent by ``w(t) (q_g' - q_g)``:
 * w rises from 0 to 1 over the approach, from the correction's start to the start of its final
   descent (a quintic in time: zero velocity and acceleration at both ends), so the descent is the
   planned one, shifted;
-* w stays 1 through the descent, the grasp and the first piece of the next action (the lift);
-* w falls back to 0 over that action's second piece, so what follows is the plan's.
+* w stays 1 through the descent, the grasp and the first half of the next action's first piece (the
+  lift: the box leaves its neighbours straight up);
+* w falls back to 0 over the lift's second half, so what follows (a wind-up, a transit) is the plan's.
 
 The torques follow the bent motion through the model each piece was planned with (the held box merged
 into the arm where it was): tau' = RNEA(q', q̇', q̈ + ẅ Δq) with q̈ = FD(q, q̇, tau) the planned
 acceleration, so the bent segments are as dynamically consistent as the plan's. Recorded box poses move
-with the TCP. A bend that leaves the velocity or torque limits, or whose IK fails, is refused (None):
-the executor replans instead.
+with the TCP. A bend that leaves the robot's limits, or whose IK fails, is refused (None): the executor
+replans instead. The limits are the robot's own (the URDF's joint range, velocity and effort limits, and
+the contact torque box while a box is held), not the planner's boxes: the plan rides the edges of those
+(stage 2's velocity box is 1 rad/s on the shoulder joints, the URDF's 1.71 rad/s), so any bend of a
+fast motion would leave them, while what the correction must respect is what the arm can do.
 """
 
 from __future__ import annotations
@@ -32,7 +36,6 @@ from ..spatial import yaw_pose
 from ..trajectory import Segment
 
 MIN_RAMP = 0.3  # s: the shortest time a bend may take to reach the new grasp pose
-LIMIT_SLACK = 1.02  # a bent segment may exceed a velocity or torque bound by this factor (ADMM's tolerance)
 
 
 def _quintic(s: np.ndarray):
@@ -56,8 +59,9 @@ class Deformer:
     def __init__(self, robot: RobotModel, scene: Scene):
         self.robot = robot
         self.base = yaw_pose(scene.robot.position, scene.robot.yaw)
-        contact = robot.contact_limits or robot.planning_limits
-        self.carrying_limits = robot.planning_limits.intersection(contact)
+        self.free_tau = robot.effort_limit.numpy()
+        contact = robot.contact_limits.tau_max.numpy() if robot.contact_limits is not None else self.free_tau
+        self.carrying_tau = np.minimum(self.free_tau, contact)
 
     def bend(self, segments, start: float, shift: np.ndarray) -> list[Segment] | None:
         """``segments``: (approach, grasp, next action); ``start``: the earliest time the bend may begin
@@ -66,7 +70,8 @@ class Deformer:
         descent = _piece_ends(approach)[-2] if len(approach.info.get("pieces", [])) > 1 else 0
         ramp_start = max(start, approach.t_start)
         ramp_end = float(approach.t[descent])
-        lift_end, back_end = _piece_ends(after)[:2] if len(_piece_ends(after)) >= 2 else (None, None)
+        ends = _piece_ends(after)
+        lift_end, back_end = (ends[0] // 2, ends[0]) if ends and ends[0] >= 2 else (None, None)
         if ramp_end - ramp_start < MIN_RAMP or lift_end is None:
             return None
         dq = self._grasp_shift(approach.q[-1], shift)
@@ -119,10 +124,11 @@ class Deformer:
             planned = forward_dynamics(model, *(torch.from_numpy(a[rows]) for a in (segment.q, segment.qd, segment.tau)))
             accel = planned + torch.from_numpy(w_ddot[rows, None] * dq)
             tau[rows] = rnea(model, torch.from_numpy(q[rows]), torch.from_numpy(qd[rows]), accel).numpy()
-            limits = self.carrying_limits if carrying else self.robot.planning_limits
-            if np.any(np.abs(tau[rows]) > LIMIT_SLACK * limits.tau_max.numpy()):
+            if np.any(np.abs(tau[rows]) > (self.carrying_tau if carrying else self.free_tau)):
                 return None
-        if np.any(np.abs(qd) > LIMIT_SLACK * self.robot.planning_limits.qd_max.numpy()):
+        robot = self.robot
+        if np.any(np.abs(qd) > robot.velocity_limit.numpy()) or np.any(q < robot.q_lower.numpy()) \
+                or np.any(q > robot.q_upper.numpy()):
             return None
         poses = dict(segment.object_poses)
         if poses:

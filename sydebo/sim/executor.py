@@ -1,4 +1,4 @@
-"""Executing a plan in a world that does not behave as predicted: observe, believe, replan.
+"""Executing a plan in a world that does not behave as predicted: observe, believe, correct.
 
 `execute(plan)` runs the plan on the MuJoCo plant (`Simulation`, 1 kHz, the tracking controller) in the
 true world a `Disturbance` describes, and judges the result on the simulated state (`Outcome`).
@@ -9,28 +9,37 @@ the boxes where they were seen, and the belt's velocity estimated from the boxes
 
 **Deciding.** After every observation the executor predicts, for the next contact event of the plan --
 the next grasp or push stroke -- where its box will be when the event begins, and compares that with
-where the plan expects it (the box pose the plan records for that event). When they differ by more
-than ``event_tolerance`` it replans (with ``replan=True``; ``replan=False`` runs the plan open loop):
+where the plan expects it (the box pose the plan records for that event). While a box rides the belt it
+decides only once the belt's velocity is known (fitted over a full ``belief_window`` with the belt
+running). When the prediction is off by more than ``event_tolerance``, with ``replan=True``
+(``replan=False`` runs the plan open loop) it corrects, the cheapest way first:
 
-* **retime** -- a box on the belt whose error lies along the belt is only early or late: the wait
-  before its approach (or before its push stroke) is shortened or lengthened by the time the box
-  needs to reach the planned point at the believed belt velocity, and everything after it moves by as
-  much (the joint trajectory is unchanged);
-* **replan** -- otherwise (or when the wait cannot absorb it), the actions from the next rest point
-  of the arm through the end of the box's episode (its release, throw or push) are planned again from
-  the believed world (`Replanner`: the geometric query, then stage 2 warm-started from the current
-  solution shifted in time);
+* **retime** -- the part of the error along the belt is a box early or late: the wait before its
+  approach (or before its push stroke) is shortened or lengthened by the time the box needs to reach
+  the planned point at the believed belt velocity, or, for a late box with no wait ahead, the arm holds
+  still at its next rest point for as long; everything after moves by as much (the joint trajectory is
+  unchanged);
+* **bend** -- what remains of a grasp's error (up to ``deform_limit``) moves the grasp: the approach
+  bends toward the new grasp pose before its final descent and the lift bends back to the plan
+  (`Deformer`), if the bent motion stays within the robot's limits and no closer to the believed scene
+  than the planned one (or the query's clearance margin);
+* **replan** -- otherwise, the actions from the next rest point of the arm through the end of the box's
+  episode (its release, throw or push) are planned again from the believed world (`Replanner`: the
+  geometric query, then stage 2 warm-started from the current solution shifted in time);
 * **retry** -- when a grasp misses (the simulator welds no box: the gripper's centre was not inside
   it), the symbolic situation has changed: the box is still where it stood and the gripper is empty.
   The box's actions are planned again from the observed state at once: approach, grasp and the rest
   of its episode, then the plan continues.
 
-**Latency.** Replanning runs in simulated time: the wall-clock time each replan takes is charged to the
-simulation. The new plan takes over at a rest point of the arm (the start of an action, or during a
-wait) at least ``latency_budget`` ahead (the larger of the configured one and 1.5 times the slowest
-replan so far); while the planner computes, the arm carries on with its current plan and, when a
-replan is not ready at its hand-over point, holds its pose there until it is (the new plan starting
-that much later). A retry holds the arm still from the missed grasp on.
+**Latency.** Corrections run in simulated time: the wall-clock time each takes is charged to the
+simulation, and the arm carries on with the schedule it has until a correction takes effect. A retiming
+changes the schedule from ``RETIME_LEAD`` ahead, a bend from ``BEND_LEAD`` or 1.5 times the slowest
+bend so far ahead (computed again 2.5 times its latency ahead when it took longer than that). A replan
+takes over at a rest point of the arm (the start of an action, or during a wait) at least
+``latency_budget`` ahead (the larger of the configured one and 1.5 times the slowest replan so far);
+while the planner computes, the arm carries on with its current plan and, when a replan is not ready at
+its hand-over point, holds its pose there until it is (the new plan starting that much later). A retry
+holds the arm still from the missed grasp on.
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ import pandas as pd
 import torch
 
 from ..config import setting, validate
+from ..planner.stage2 import CLEARANCE_TOLERANCE
 from ..robot import load_robot
 from ..symbolic import fact_arguments, fact_predicate
 from ..trajectory import RunData, Segment, as_rundata
@@ -62,6 +72,8 @@ REPLAN_COLUMNS = ("t", "reason", "latency", "actions_replaced", "status")
 EPISODE_ENDS = ("release", "throw", "push")  # the actions that end a box's episode
 GRIPPER_PIECES = ("close", "open")  # pieces in contact with a box: no hand-over there
 FRAME_RATE = 50.0  # Hz: the frames of the arm and the boxes kept for replay
+RETIME_LEAD = 0.1  # s: a retiming changes the schedule from this far ahead (it takes about 10 ms)
+BEND_LEAD = 0.5  # s: a bend begins at least this far ahead (it takes 0.2-1 s), or 1.5 times the slowest so far
 REST_SPEED = 0.05  # rad/s: a knot this slow is at rest (a refined piece ends within ADMM's tolerance of rest)
 
 
@@ -78,7 +90,7 @@ class ExecutionConfig:
     sim: SimConfig = SimConfig()
     observation_rate: float = setting("positive", default=20.0)
     event_tolerance: float = setting("positive", default=0.008)
-    deform_limit: float = setting("positive", default=0.06)
+    deform_limit: float = setting("positive", default=0.25)
     belief_window: float = setting("positive", default=1.0)
     latency_budget: float = setting("non_negative", default=1.0)
     max_replans: int = setting("at_least_one", default=40)
@@ -296,7 +308,8 @@ class _Executor:
         self.pending: tuple | None = None  # (t_h, first, last, new segments)
         self.settled_events: set[tuple[int, str]] = set()  # (plan action, box) events given up on
         self._references: dict[int, Any] = {}
-        self.slowest = 0.0
+        self.slowest = 0.0  # s: the slowest replan so far
+        self.slowest_bend = 0.0  # s: the slowest bend so far
 
     # -- the reference --------------------------------------------------------------------------
     def _reference(self, segment: Segment):
@@ -347,6 +360,8 @@ class _Executor:
         action = self.schedule.actions[index]
         if (action, box) in self.settled_events or not self.belief.seen(box):
             return
+        if self.belief.rides(box) and not self.belief.belt_settled():
+            return  # the belt's velocity is not known yet: keep watching
         error = (self.belief.position(box, t_event) - expected)[:2]
         if np.linalg.norm(error) <= self.config.event_tolerance:
             return
@@ -365,15 +380,15 @@ class _Executor:
         if not self.belief.rides(box) or speed2 <= 0:
             return False
         along = float(error @ velocity) / speed2
-        if np.linalg.norm(error - along * velocity) > self.config.event_tolerance:
-            return False
-        delta = -along  # the box reaches the planned point this much later
+        if abs(along) * math.sqrt(speed2) <= self.config.event_tolerance:
+            return False  # what is off lies across the belt: the grasp moves instead (`_deform`)
+        delta = -along  # the box reaches the planned point this much later (across it, `_deform` follows)
         for j in range(index - 1, -1, -1):  # a wait before the event that can absorb the shift
             segment = self.schedule.segments[j]
             if segment.t_end <= t:
                 break
             if any(p["name"] == "wait" for p in segment.info.get("pieces", [])):
-                retimed = _retimed(segment, "wait", delta, t)
+                retimed = _retimed(segment, "wait", delta, t + RETIME_LEAD)
                 if retimed is not None:
                     self.schedule.segments[j] = retimed
                     self.schedule.shift_after(j, delta)
@@ -382,7 +397,7 @@ class _Executor:
                     return True
         if delta <= 0:
             return False
-        rest = [p for p in self._rest_points(t + self.config.sim.timestep, index) if not self._final_approach(*p[1:], index)]
+        rest = [p for p in self._rest_points(t + RETIME_LEAD, index) if not self._final_approach(*p[1:], index)]
         if not rest:
             return False
         t_hold, j, k = rest[0]
@@ -399,14 +414,38 @@ class _Executor:
         if not _verb(self.schedule.segments[index].action).startswith("grasp") or index == 0 \
                 or index + 1 >= len(self.schedule.segments) or np.linalg.norm(error) > self.config.deform_limit:
             return False
-        deformed = self.deformer.bend(self.schedule.segments[index - 1: index + 2], t + self.config.sim.timestep,
-                                      np.append(error, 0.0))
-        if deformed is None:
+        lead = max(BEND_LEAD, 1.5 * self.slowest_bend)  # the bend starts once it is computed
+        deformed = self.deformer.bend(self.schedule.segments[index - 1: index + 2], t + lead, np.append(error, 0.0))
+        latency = time.perf_counter() - started
+        self.slowest_bend = max(self.slowest_bend, latency)
+        if deformed is not None and latency > lead:  # slower than foreseen: begin it later
+            deformed = self.deformer.bend(self.schedule.segments[index - 1: index + 2], t + 2.5 * latency,
+                                          np.append(error, 0.0))
+        if deformed is None or self._too_close(t, index, deformed[0]):
             return False
         self.schedule.segments[index - 1: index + 2] = deformed
         self._record(t, f"{reason}: the grasp moved by {100 * np.linalg.norm(error):.1f} cm",
                      time.perf_counter() - started, 0, "deformed")
         return True
+
+    def _too_close(self, t: float, index: int, bent: Segment) -> bool:
+        """Whether the bent approach to event ``index`` passes closer to the believed scene than the
+        planned one does, where that is within the query's clearance margin (`GeometricQuery.clearance`)."""
+        query = self.replanner.query
+        if query.config.clearance is None:
+            return False
+        planned = self.schedule.segments[index - 1]
+        world = self.replanner.believed_world(self.schedule.actions[index - 1], self.belief, t)
+        ahead = planned.t > t
+        if not ahead.any():
+            return False
+        t0, box = float(planned.t[ahead][0]), _box(planned.action)
+
+        def gap(q: np.ndarray) -> float:
+            poses = query.tcp_pose(torch.from_numpy(np.ascontiguousarray(q[ahead])))
+            return query.clearance(poses, world, t0, planned.t_end, exclude={box})[0]
+
+        return gap(bent.q) < min(query.config.clearance.margin, gap(planned.q)) - CLEARANCE_TOLERANCE
 
     def _rest_points(self, earliest: float, index: int) -> list[tuple[float, int, int]]:
         """(time, schedule index, knot) of every point before schedule segment ``index`` and from

@@ -34,7 +34,7 @@ import pandas as pd
 import torch
 
 from ..robot import RobotModel, load_robot
-from ..trajectory import RunData, as_rundata
+from ..trajectory import CARRYING, RunData, as_rundata
 from .disturbance import Disturbance
 from .errors import SimError
 from .outcome import Outcome, evaluate_outcome
@@ -258,9 +258,6 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
         fingertip=tips, box_positions=box_log, config=config, outcome=outcome)
 
 
-CARRYING_MODES = ("hold", "throw")  # the planner's piece modes that carry the held box
-
-
 def hold_end(segment) -> float:
     """When a segment holding a box lets it go: at the end of its last carrying piece (``info["pieces"]``
     of mode hold or throw) when free pieces follow it -- a throw's follow-through after the swing --,
@@ -269,7 +266,7 @@ def hold_end(segment) -> float:
     knot, end = 0, None
     for piece in pieces:
         knot += piece["N"]
-        if piece.get("mode") in CARRYING_MODES:
+        if piece.get("mode") in CARRYING:
             end = knot
     return segment.t_end if end is None else float(segment.t[end])
 
