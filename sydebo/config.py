@@ -26,6 +26,8 @@ from __future__ import annotations
 import collections.abc
 import dataclasses
 import math
+import numbers
+import re
 import types
 import typing
 from pathlib import Path
@@ -45,6 +47,16 @@ def _interval(value) -> bool:
     return len(value) == 2 and 0 <= value[0] < value[1]
 
 
+def _finite(values) -> bool:
+    return all(math.isfinite(x) for x in values)
+
+
+# A name that may stand in a PDDL task: lower case, since PDDL names are case-insensitive.
+IDENTIFIER = re.compile(r"[a-z][a-z0-9_-]*")
+# Integers are 64-bit (torch's and numpy's).
+INT_LIMIT = 2**63
+
+
 CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "positive": (lambda v: v > 0, "> 0"),
     "non_negative": (lambda v: v >= 0, ">= 0"),
@@ -52,10 +64,16 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "fraction": (lambda v: 0 <= v <= 1, "in [0, 1]"),
     "angle": (lambda v: -math.pi / 2 <= v <= math.pi / 2, "in [-pi/2, pi/2]"),
     "durations": (lambda v: len(v) > 0 and all(x > 0 for x in v), "a non-empty list of positive durations"),
-    "positive_entries": (lambda v: len(v) > 0 and all(x > 0 for x in v), "a non-empty list of positive numbers"),
+    "positive_entries": (lambda v: len(v) > 0 and _finite(v) and all(x > 0 for x in v),
+                         "a non-empty list of finite positive numbers"),
+    "finite_entries": (_finite, "finite numbers"),
+    "finite": (math.isfinite, "a finite number"),
     "interval": (_interval, "[low, high] with 0 <= low < high"),
     "not_empty": (lambda v: len(v) > 0, "not empty"),
     "non_negative_values": (lambda v: all(math.isfinite(x) and x >= 0 for x in v.values()), "costs >= 0"),
+    "identifier": (lambda v: IDENTIFIER.fullmatch(v) is not None,
+                   "a lower-case name of letters, digits, '_' and '-' that starts with a letter"),
+    "seed": (lambda v: 0 <= v < INT_LIMIT, "in [0, 2**63)"),  # numpy's and torch's generators
 }
 
 
@@ -93,7 +111,7 @@ def _choices(hint) -> tuple | None:
 def _passes(check: str, value: Any) -> bool:
     try:
         return bool(CHECKS[check][0](value))
-    except TypeError:  # a value of the wrong kind, built in code
+    except (TypeError, OverflowError):  # a value of the wrong kind, built in code, or an int beyond float
         return False
 
 
@@ -109,7 +127,13 @@ class LinedDict(dict):
 class _LineLoader(yaml.SafeLoader):
     def construct_mapping(self, node, deep=False):
         mapping = LinedDict(super().construct_mapping(node, deep=deep))
-        mapping.lines = {self.construct_object(key, deep=True): key.start_mark.line + 1 for key, _ in node.value}
+        mapping.lines = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in mapping.lines:  # YAML would keep the last value silently
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first at line {mapping.lines[key]})", key_node.start_mark)
+            mapping.lines[key] = key_node.start_mark.line + 1
         return mapping
 
 
@@ -124,8 +148,10 @@ def read_yaml(path: str | Path, error: type[ConfigError] = ConfigError) -> Any:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise error("file not found", source=str(path)) from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as problem:
-        raise error(f"cannot be read ({problem})", source=str(path)) from None
+    except IsADirectoryError:
+        raise error("is a folder, not a YAML file", source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as problem:
+        raise error(f"cannot be read ({getattr(problem, 'strerror', None) or problem})", source=str(path)) from None
     try:
         return yaml.load(text, Loader=_LineLoader)
     except yaml.YAMLError as problem:
@@ -138,6 +164,33 @@ def _line(data: Any, key: str) -> int | None:
     return getattr(data, "lines", {}).get(key)
 
 
+def _first_line(data: Any) -> int | None:
+    """The line a YAML mapping starts on (its first key's), None for other values."""
+    lines = getattr(data, "lines", None)
+    return min(lines.values()) if lines else None
+
+
+_KEY_PART = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+def line_of(data: Any, key: str | None) -> int | None:
+    """The YAML line of the deepest part of the dotted key path ``key`` (``boxes[3].size``) found in ``data``
+    (a document read by `read_yaml`), None where the YAML gives none."""
+    line = _first_line(data)
+    for name, index in _KEY_PART.findall(key or ""):
+        if index:
+            if not isinstance(data, (list, tuple)) or int(index) >= len(data):
+                break
+            data = data[int(index)]
+            line = _first_line(data) or line
+        else:
+            if not isinstance(data, Mapping) or name not in data:
+                break
+            line = _line(data, name) or line
+            data = data[name]
+    return line
+
+
 # ------------------------------------------------------------------------------------------------
 # loading
 # ------------------------------------------------------------------------------------------------
@@ -148,6 +201,12 @@ def load(cls: type[T], data: Any, source: str | None = None, error: type[ConfigE
     if isinstance(data, (str, Path)):
         source = source or str(data)
         data = read_yaml(data, error)
+    return build(cls, data, source, error)
+
+
+def build(cls: type[T], data: Any, source: str | None = None, error: type[ConfigError] = ConfigError) -> T:
+    """An instance of ``cls`` from a YAML document already read (a mapping; None gives the defaults; any
+    other value is refused, a string too: it is never taken for a path)."""
     return _build(cls, {} if data is None else data, _Context(source, error), "")
 
 
@@ -161,6 +220,7 @@ class _Context:
 
 
 def _build(cls, data: Any, ctx: _Context, path: str, line: int | None = None):
+    line = line or _first_line(data)
     if not isinstance(data, Mapping):
         raise ctx.fail(path, line, f"a mapping of {cls.__name__} settings", data)
     hints = typing.get_type_hints(cls)
@@ -177,18 +237,28 @@ def _build(cls, data: Any, ctx: _Context, path: str, line: int | None = None):
             if field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
                 raise ctx.fail(key, line, message="missing (required)")
             continue
-        where = _line(data, name) or line
-        value = _convert(hints[name], data[name], ctx, key, where)
-        check = field.metadata.get("check")
-        if check is not None and value is not None and not _passes(check, value):
-            raise ctx.fail(key, where, CHECKS[check][1], data[name])
-        values[name] = value
+        values[name] = _checked(hints[name], field.metadata.get("check"), data[name], ctx, key, _line(data, name) or line)
     try:
         return cls(**values)
-    except ConfigError as problem:
-        raise problem.located(ctx.source, line, path or None) from None
+    except ConfigError as problem:  # a rule of the class: the line of the key it names
+        raise problem.located(ctx.source, line_of(data, problem.key) or line, path or None) from None
     except (TypeError, ValueError) as problem:
         raise ctx.fail(path, line, message=str(problem)) from None
+
+
+def _checked(hint, check: str | None, value: Any, ctx: _Context, key: str, line: int | None):
+    """``value`` converted to ``hint`` and passing the named check."""
+    converted = _convert(hint, value, ctx, key, line)
+    if check is not None and converted is not None and not _passes(check, converted):
+        raise ctx.fail(key, line, CHECKS[check][1], value)
+    return converted
+
+
+def check_value(key: str, value: Any, hint: Any = Any, check: str | None = None,
+                error: type[ConfigError] = ConfigError) -> Any:
+    """``value`` checked as a setting annotated ``hint`` with the named check of `CHECKS` (for function
+    arguments and command-line options): the converted value, or ``error`` naming ``key``."""
+    return _checked(hint, check, value, _Context(None, error), key, None)
 
 
 def _convert(hint, value: Any, ctx: _Context, key: str, line: int | None):
@@ -215,7 +285,8 @@ def _convert(hint, value: Any, ctx: _Context, key: str, line: int | None):
         if not isinstance(value, (list, tuple)):
             raise ctx.fail(key, line, "a list", value)
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], item, ctx, f"{key}[{i}]", line) for i, item in enumerate(value))
+            return tuple(_convert(args[0], item, ctx, f"{key}[{i}]", _first_line(item) or line)
+                         for i, item in enumerate(value))
         if len(value) != len(args):
             raise ctx.fail(key, line, f"a list of {len(args)} values", value)
         return tuple(_convert(arg, item, ctx, f"{key}[{i}]", line) for i, (arg, item) in enumerate(zip(args, value)))
@@ -233,11 +304,13 @@ def _scalar(hint, value: Any, ctx: _Context, key: str, line: int | None):
             raise ctx.fail(key, line, "true or false", value)
         return value
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise ctx.fail(key, line, "an integer", value)
-        return value
+        if not -INT_LIMIT <= value < INT_LIMIT:
+            raise ctx.fail(key, line, "an integer in [-2**63, 2**63)", value)
+        return int(value)
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not _passes("finite", value):
             raise ctx.fail(key, line, "a finite number", value)
         return float(value)
     if hint is str:

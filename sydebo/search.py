@@ -36,7 +36,7 @@ from typing import Any, Callable, Literal, Mapping, Sequence
 
 from pyperplan.task import Operator, Task
 
-from sydebo.config import load, setting, to_mapping, validate
+from sydebo.config import build, setting, to_mapping, validate
 from sydebo.symbolic.causal_graph import Pruning, causal_graph, decompose
 
 Order = Literal["paper", "original"]
@@ -85,7 +85,7 @@ class SearchConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str | None = None) -> "SearchConfig":
-        return load(cls, data, source)
+        return build(cls, data, source)
 
     def to_dict(self) -> dict[str, Any]:
         return to_mapping(self)

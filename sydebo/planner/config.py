@@ -6,7 +6,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..config import load, setting, to_mapping, validate
+from ..config import build, load, setting, to_mapping, validate
 from ..query import INTERACTIONS
 from ..robot import RobotModel
 from ..search import SearchConfig
@@ -51,7 +51,7 @@ class PlannerConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, source: str | None = None) -> "PlannerConfig":
-        return load(cls, data, source)
+        return build(cls, data, source)
 
     @classmethod
     def load(cls, path: str | Path) -> "PlannerConfig":

@@ -12,7 +12,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..config import load, setting
+from ..config import build, load, setting
 from ..datafiles import DATA_DIR, resolve
 from ..errors import ConfigError
 
@@ -56,7 +56,7 @@ class IKConfig:
     rotation_tolerance: float = setting("positive")
     n_seeds: int = setting("positive")
     max_iterations: int = setting("positive")
-    seed: int = 0
+    seed: int = setting("seed", default=0)
     joint_margin: float = setting("non_negative", default=0.0)  # rad inside the planning joint box
 
 
@@ -248,7 +248,7 @@ class QueryConfig:
 
     @staticmethod
     def from_dict(data: Mapping[str, Any], source: str = "query config") -> "QueryConfig":
-        return load(QueryConfig, data, source, error=QueryConfigError)
+        return build(QueryConfig, data, source, error=QueryConfigError)
 
 
 # How many durations each section lists: the motions to a pre-pose and to the pose; the throw's three phases.

@@ -35,7 +35,7 @@ from typing import Any, Literal, Mapping
 
 import numpy as np
 
-from ..config import load, setting, to_mapping, validate
+from ..config import build, load, setting, to_mapping, validate
 from ..errors import ConfigError
 from .errors import SimError
 
@@ -67,7 +67,7 @@ class Disturbance:
     @classmethod
     def from_dict(cls, mapping: Mapping[str, Any] | None, source: str | None = None) -> "Disturbance":
         """A disturbance from a mapping of field names to values (None or empty: none)."""
-        return load(cls, mapping, source)
+        return build(cls, mapping, source)
 
     @classmethod
     def load(cls, path: str | Path) -> "Disturbance":
