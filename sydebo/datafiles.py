@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+ROBOTS_DIR = DATA_DIR / "robots"  # NAME.urdf and NAME_limits.yaml
 
 
 def resolve(name_or_path: str | Path, folder: Path, what: str, error: type[Exception], suffix: str = ".yaml") -> Path:

@@ -26,11 +26,10 @@ import numpy as np
 import torch
 import yaml
 
-from .datafiles import DATA_DIR, resolve
+from .datafiles import ROBOTS_DIR, resolve
 from .errors import SydeboError
 from .spatial import rpy_to_matrix, skew
 
-ROBOTS_DIR = DATA_DIR / "robots"
 STANDARD_GRAVITY = 9.81  # m/s^2, the magnitude every model of this package uses
 GRAVITY = (0.0, 0.0, -STANDARD_GRAVITY)
 

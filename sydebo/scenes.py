@@ -19,25 +19,36 @@ Frames and units, used throughout:
 
 Built-in scenes live in ``data/scenes/<name>.yaml`` (the paper's clutter and conveyor set-ups); the
 generators below make scenes of N boxes for the scalability benchmark.
+
+Scene files are read by the package's settings loader (`sydebo.config.load`): the dataclasses below are
+the YAML layout, each key checked for its type, finite value and range, unknown keys refused. A scene is
+then checked as a whole (`Scene` on construction, built in code or loaded): names unique and usable in
+PDDL, at least one box, every box resting on a surface it can be picked from, no two solids (tables,
+belt, bins, boxes, obstacles) overlapping, sorting rules naming destinations of the scene. Every failure
+is a `SceneError` naming the file, the YAML line, the key path and what was expected.
 """
 
 from __future__ import annotations
 
 import math
+import typing
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
 import yaml
 
-from .datafiles import DATA_DIR, resolve
-from .errors import SydeboError
+from .config import build, read_yaml, setting, to_mapping, validate
+from .datafiles import DATA_DIR, ROBOTS_DIR, resolve
+from .errors import ConfigError
 
 SCENES_DIR = DATA_DIR / "scenes"
 
-COLOURS = ("red", "black")
-TABLE_ROLES = ("init", "goal", "free", "robot")
+Colour = Literal["red", "black"]
+TableRole = Literal["init", "goal", "free", "robot"]
+COLOURS: tuple[str, ...] = typing.get_args(Colour)
+TABLE_ROLES: tuple[str, ...] = typing.get_args(TableRole)
 
 # How far a box bottom may sit from its support's top face and still count as resting on it (m).
 REST_TOLERANCE = 2e-3
@@ -50,8 +61,10 @@ Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 
 
-class SceneError(SydeboError):
-    """A scene that is inconsistent: unknown colour, overlapping boxes, a box in mid-air, ..."""
+class SceneError(ConfigError):
+    """A scene that is malformed or inconsistent: a wrong type, an unknown colour, overlapping solids, a box
+    in mid-air, ... Loaded from YAML it names the file, the line, the key path (``boxes[3].size``) and what
+    was expected (the parts of `sydebo.errors.ConfigError`)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -112,11 +125,17 @@ class Robot:
     ``yaw`` its heading; ``reach`` the horizontal distance from the base axis within which the gripper
     can place an object (IIWA7: about 0.8 m, notes §4.6)."""
 
-    name: str = "iiwa"
-    model: str = "iiwa7"
-    position: Vec3 = (0.0, 0.0, 0.0)
-    yaw: float = 0.0
-    reach: float = 0.8
+    name: str = setting("identifier", default="iiwa")
+    model: str = setting("not_empty", default="iiwa7")
+    position: Vec3 = setting("finite_entries", default=(0.0, 0.0, 0.0))
+    yaw: float = setting("finite", default=0.0)
+    reach: float = setting("positive", default=0.8)
+
+    def __post_init__(self) -> None:
+        validate(self, SceneError)
+        urdf = resolve(self.model, ROBOTS_DIR, "robot model", SceneError, suffix=".urdf")
+        if not urdf.is_file():
+            raise SceneError(key="model", expected="a robot of data/robots/ or a URDF file", got=self.model)
 
     def forward_xy(self) -> np.ndarray:
         """The base frame's x axis in world xy: the direction a side approach travels."""
@@ -127,12 +146,15 @@ class Robot:
 class Surface:
     """A horizontal slab objects rest on (see the module docstring for the frame)."""
 
-    name: str
-    centre: Vec2
-    size: Vec2
-    top_z: float
-    yaw: float = 0.0
-    thickness: float = 0.02
+    name: str = setting("identifier")
+    centre: Vec2 = setting("finite_entries")
+    size: Vec2 = setting("positive_entries")
+    top_z: float = setting("finite")
+    yaw: float = setting("finite", default=0.0)
+    thickness: float = setting("positive", default=0.02)
+
+    def __post_init__(self) -> None:
+        validate(self, SceneError)
 
     def contains_xy(self, xy: Sequence[float]) -> bool:
         """Whether a world xy point lies over the top face."""
@@ -149,25 +171,37 @@ class Table(Surface):
     """A table. ``role``: ``init`` (where the clutter starts), ``goal``, ``free`` (where obstructing
     boxes are put away) or ``robot`` (the robot's own mount, never a PDDL object)."""
 
-    role: str
+    role: TableRole
 
 
 @dataclass(frozen=True, kw_only=True)
 class Belt(Surface):
-    """A conveyor belt moving every box on it with the constant world ``velocity`` (m/s)."""
+    """A conveyor belt moving every box on it with the constant horizontal world ``velocity`` (m/s)."""
 
-    velocity: Vec3
+    velocity: Vec3 = setting("finite_entries")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.velocity[2] != 0:
+            raise SceneError(key="velocity", expected="a horizontal velocity [vx, vy, 0]", got=list(self.velocity))
 
 
 @dataclass(frozen=True)
 class Bin:
     """An open bin (see the module docstring for its frame)."""
 
-    name: str
-    centre: Vec2
-    bottom_z: float
-    size: Vec3
-    yaw: float = 0.0
+    name: str = setting("identifier")
+    centre: Vec2 = setting("finite_entries")
+    bottom_z: float = setting("finite")
+    size: Vec3 = setting("positive_entries")
+    yaw: float = setting("finite", default=0.0)
+
+    def __post_init__(self) -> None:
+        validate(self, SceneError)
+        depth, width, height = self.size
+        if min(depth, width) <= 2 * BIN_WALL or height <= BIN_WALL:
+            raise SceneError(key="size", expected=f"an outer size that holds its {BIN_WALL} m walls (depth and "
+                             f"width > {2 * BIN_WALL} m, height > {BIN_WALL} m)", got=list(self.size))
 
     @property
     def rim_z(self) -> float:
@@ -195,12 +229,15 @@ class Box:
     """A box to sort. ``target`` optionally fixes its destination (a table or bin name) where the
     scene's colour rule alone would choose differently; it must be one the rule allows."""
 
-    name: str
-    colour: str
-    size: Vec3
-    position: Vec3
-    yaw: float = 0.0
+    name: str = setting("identifier")
+    colour: Colour
+    size: Vec3 = setting("positive_entries")
+    position: Vec3 = setting("finite_entries")
+    yaw: float = setting("finite", default=0.0)
     target: str | None = None
+
+    def __post_init__(self) -> None:
+        validate(self, SceneError)
 
     def solid(self) -> OrientedBox:
         return OrientedBox(self.position, self.size, self.yaw)
@@ -248,10 +285,13 @@ def box_body(size: Sequence[float], density: float = FALLBACK_BOX_DENSITY) -> Bo
 class Obstacle:
     """A solid box in the scene that takes no part in the task (see the module docstring for its frame)."""
 
-    name: str
-    centre: Vec3
-    size: Vec3
-    yaw: float = 0.0
+    name: str = setting("identifier")
+    centre: Vec3 = setting("finite_entries")
+    size: Vec3 = setting("positive_entries")
+    yaw: float = setting("finite", default=0.0)
+
+    def __post_init__(self) -> None:
+        validate(self, SceneError)
 
     def solid(self) -> OrientedBox:
         return OrientedBox(self.centre, self.size, self.yaw)
@@ -261,11 +301,12 @@ class Obstacle:
 class Scene:
     """A complete sorting set-up. ``sorting`` maps each colour to the destinations (table or bin
     names) its boxes go to; an empty list means boxes of that colour have no goal of their own and are
-    only moved (to a free table) when they are in the way. Validated on construction."""
+    only moved (to a free table) when they are in the way. Validated on construction (the module
+    docstring says what is checked)."""
 
-    name: str
+    name: str = setting("identifier")
     robot: Robot
-    boxes: tuple[Box, ...]
+    boxes: tuple[Box, ...] = setting("not_empty")
     sorting: Mapping[str, tuple[str, ...]]
     tables: tuple[Table, ...] = ()
     belt: Belt | None = None
@@ -274,6 +315,7 @@ class Scene:
     obstacles: tuple[Obstacle, ...] = ()
 
     def __post_init__(self) -> None:
+        validate(self, SceneError)
         _validate(self)
 
     # -- look-ups --------------------------------------------------------------------------
@@ -293,14 +335,17 @@ class Scene:
 
     def support_of(self, box: Box) -> Surface:
         """The surface the box rests on (its bottom on the top face, its centre over it)."""
+        surface = self._resting_surface(box)
+        if surface is None:
+            raise SceneError(f"scene {self.name!r}: {_not_resting(box)}")
+        return surface
+
+    def _resting_surface(self, box: Box) -> Surface | None:
         bottom = box.position[2] - box.size[2] / 2
         for surface in self.surfaces():
             if abs(bottom - surface.top_z) <= REST_TOLERANCE and surface.contains_xy(box.position[:2]):
                 return surface
-        raise SceneError(
-            f"scene {self.name!r}: box {box.name} (bottom at z={bottom:.4f} m, xy={box.position[:2]}) "
-            "does not rest on any table or belt"
-        )
+        return None
 
     def tables_with_role(self, role: str) -> tuple[Table, ...]:
         return tuple(table for table in self.tables if table.role == role)
@@ -333,74 +378,72 @@ class Scene:
         return {table.name for table in self.tables} | {bin_.name for bin_ in self.bins}
 
 
+def _not_resting(box: Box) -> str:
+    bottom = box.position[2] - box.size[2] / 2
+    return f"box {box.name} (bottom at z={bottom:.4f} m, xy={box.position[:2]}) does not rest on any table or belt"
+
+
+def _named_parts(scene: Scene) -> list[tuple[str, Any]]:
+    """(key path, part) of every named part of the scene, in YAML order."""
+    parts: list[tuple[str, Any]] = [("robot", scene.robot)]
+    parts += [(f"tables[{i}]", table) for i, table in enumerate(scene.tables)]
+    parts += [("belt", scene.belt)] if scene.belt is not None else []
+    parts += [(f"bins[{i}]", bin_) for i, bin_ in enumerate(scene.bins)]
+    parts += [(f"boxes[{i}]", box) for i, box in enumerate(scene.boxes)]
+    parts += [(f"obstacles[{i}]", obstacle) for i, obstacle in enumerate(scene.obstacles)]
+    return parts
+
+
 def _validate(scene: Scene) -> None:
-    names = [box.name for box in scene.boxes]
-    duplicates = sorted({name for name in names if names.count(name) > 1})
-    if duplicates:
-        raise SceneError(f"scene {scene.name!r}: duplicate box names {duplicates}")
-    for box in scene.boxes:
-        if box.colour not in COLOURS:
-            raise SceneError(
-                f"scene {scene.name!r}: box {box.name} has unknown colour {box.colour!r} "
-                f"(known: {', '.join(COLOURS)})"
-            )
-        if min(box.size) <= 0:
-            raise SceneError(f"scene {scene.name!r}: box {box.name} has a non-positive size {box.size}")
-        scene.support_of(box)  # raises when the box floats or sinks
-    for table in scene.tables:
-        if table.role not in TABLE_ROLES:
-            raise SceneError(
-                f"scene {scene.name!r}: table {table.name} has unknown role {table.role!r} "
-                f"(known: {', '.join(TABLE_ROLES)})"
-            )
-    _check_overlaps(scene)
-    _check_obstacles(scene)
-    destinations = scene.destination_names()
+    """The rules that involve several parts (the module docstring); each error names the key path."""
+    parts = _named_parts(scene)
+    first: dict[str, str] = {}
+    for key, part in parts:
+        if part.name in first:
+            raise SceneError(f"the name {part.name!r} is taken by {first[part.name]}", key=f"{key}.name")
+        first[part.name] = key
+    for i, box in enumerate(scene.boxes):
+        surface = scene._resting_surface(box)
+        if surface is None:
+            raise SceneError(_not_resting(box), key=f"boxes[{i}].position")
+        if isinstance(surface, Table) and (surface.role == "robot" or scene.belt is not None):
+            where = "the robot's own mount" if surface.role == "robot" else "a table of a conveyor scene (boxes start on the belt)"
+            raise SceneError(f"box {box.name} rests on {surface.name}, {where}", key=f"boxes[{i}].position")
+    _check_overlaps(scene, parts)
+    # Destinations are bins on a conveyor, tables (but the robot's) in clutter: the PDDL problem's objects.
+    if scene.belt is not None:
+        destinations = {bin_.name for bin_ in scene.bins}
+        kind = "a bin of this conveyor scene"
+    else:
+        destinations = {table.name for table in scene.tables if table.role != "robot"}
+        kind = "a table of this sorting scene (not the robot's)"
     for colour, targets in scene.sorting.items():
         if colour not in COLOURS:
-            raise SceneError(f"scene {scene.name!r}: sorting rule for unknown colour {colour!r}")
-        unknown = [target for target in targets if target not in destinations]
-        if unknown:
-            raise SceneError(f"scene {scene.name!r}: sorting rule for {colour} names unknown places {unknown}")
-    for box in scene.boxes:
-        if box.target is not None and box.target not in scene.sorting.get(box.colour, ()):
-            raise SceneError(
-                f"scene {scene.name!r}: box {box.name} targets {box.target!r}, which the rule for "
-                f"{box.colour} boxes does not allow (allowed: {list(scene.sorting.get(box.colour, ()))})"
-            )
+            raise SceneError(key=f"sorting.{colour}", expected=f"a rule for one of {list(COLOURS)}", got=colour)
+        for j, target in enumerate(targets):
+            if target not in destinations:
+                raise SceneError(key=f"sorting.{colour}[{j}]", expected=f"{kind}: one of {sorted(destinations)}",
+                                 got=target)
+    for i, box in enumerate(scene.boxes):
+        allowed = scene.sorting.get(box.colour, ())
+        if box.target is not None and box.target not in allowed:
+            raise SceneError(key=f"boxes[{i}].target", expected=f"a destination the rule for {box.colour} boxes "
+                             f"allows: one of {list(allowed)}", got=box.target)
 
 
-def _check_overlaps(scene: Scene) -> None:
-    solids = [box.solid() for box in scene.boxes]
-    centres = np.array([solid.centre for solid in solids]).reshape(-1, 3)
-    radii = np.array([np.linalg.norm(solid.size) / 2 for solid in solids])
+def _check_overlaps(scene: Scene, parts: list[tuple[str, Any]]) -> None:
+    """No two solids interpenetrate by more than OVERLAP_TOLERANCE; a box may sink into a surface by up to
+    REST_TOLERANCE (it rests on it)."""
+    solids = [(key, part, part.solid()) for key, part in parts if key != "robot"]
+    centres = np.array([solid.centre for _, _, solid in solids]).reshape(-1, 3)
+    radii = np.array([np.linalg.norm(solid.size) / 2 for _, _, solid in solids])
     # Only pairs whose bounding spheres meet need the exact test.
     close = np.linalg.norm(centres[:, None] - centres[None], axis=-1) < radii[:, None] + radii[None]
     for i, j in zip(*np.nonzero(np.triu(close, k=1))):
-        if solids[i].overlaps(solids[j]):
-            raise SceneError(f"scene {scene.name!r}: boxes {scene.boxes[i].name} and {scene.boxes[j].name} overlap")
-
-
-def _check_obstacles(scene: Scene) -> None:
-    """Obstacles: finite numbers, positive sizes, names of their own, clear of the surfaces and boxes."""
-    taken = {box.name for box in scene.boxes} | {surface.name for surface in scene.surfaces()}
-    taken |= {bin_.name for bin_ in scene.bins}
-    seen: set[str] = set()
-    for obstacle in scene.obstacles:
-        where = f"scene {scene.name!r}: obstacle {obstacle.name!r}"
-        numbers = (*obstacle.centre, *obstacle.size, obstacle.yaw)
-        if len(obstacle.centre) != 3 or len(obstacle.size) != 3 or not all(math.isfinite(v) for v in numbers):
-            raise SceneError(f"{where} needs a finite centre [x, y, z], size [x, y, z] and yaw, got "
-                             f"{obstacle.centre}, {obstacle.size}, {obstacle.yaw}")
-        if min(obstacle.size) <= 0:
-            raise SceneError(f"{where} has a non-positive size {obstacle.size}")
-        if obstacle.name in seen or obstacle.name in taken:
-            raise SceneError(f"{where}: the name is already taken in the scene")
-        seen.add(obstacle.name)
-        solid = obstacle.solid()
-        for name, other in [(s.name, s.solid()) for s in scene.surfaces()] + [(b.name, b.solid()) for b in scene.boxes]:
-            if solid.overlaps(other):
-                raise SceneError(f"{where} overlaps {name}")
+        (key_a, a, solid_a), (key_b, b, solid_b) = solids[i], solids[j]
+        box_on_surface = isinstance(a, Surface) and isinstance(b, Box) or isinstance(a, Box) and isinstance(b, Surface)
+        if solid_a.overlaps(solid_b, REST_TOLERANCE if box_on_surface else OVERLAP_TOLERANCE):
+            raise SceneError(f"{b.name} overlaps {a.name} ({key_a})", key=key_b)
 
 
 # --------------------------------------------------------------------------------------------
@@ -408,14 +451,9 @@ def _check_obstacles(scene: Scene) -> None:
 # --------------------------------------------------------------------------------------------
 def load_scene(name_or_path: str | Path) -> Scene:
     """Load a built-in scene by name (``"clutter"``, ``"conveyor"``: ``data/scenes/<name>.yaml``) or a
-    YAML file by path."""
+    YAML file by path; a bad one raises `SceneError` with the file, line and key path."""
     path = resolve(name_or_path, SCENES_DIR, "scene", SceneError)
-    with open(path, encoding="utf-8") as stream:
-        data = yaml.safe_load(stream)
-    try:
-        return scene_from_dict(data)
-    except (KeyError, TypeError) as error:
-        raise SceneError(f"{path}: malformed scene ({error!r})") from error
+    return scene_from_dict(read_yaml(path, SceneError), source=str(path))
 
 
 def save_scene(scene: Scene, path: str | Path) -> None:
@@ -424,102 +462,20 @@ def save_scene(scene: Scene, path: str | Path) -> None:
         yaml.safe_dump(scene_to_dict(scene), stream, sort_keys=False, default_flow_style=None)
 
 
-def scene_from_dict(data: Mapping[str, Any]) -> Scene:
-    def vec(values: Sequence[float]) -> tuple[float, ...]:
-        return tuple(float(v) for v in values)
-
-    def surface_fields(item: Mapping[str, Any]) -> dict[str, Any]:
-        return dict(
-            name=item["name"],
-            centre=vec(item["centre"]),
-            size=vec(item["size"]),
-            top_z=float(item["top_z"]),
-            yaw=float(item.get("yaw", 0.0)),
-            thickness=float(item.get("thickness", 0.02)),
-        )
-
-    robot = data["robot"]
-    belt = data.get("belt")
-    return Scene(
-        name=data["name"],
-        description=data.get("description", ""),
-        robot=Robot(
-            name=robot["name"],
-            model=robot["model"],
-            position=vec(robot["position"]),
-            yaw=float(robot.get("yaw", 0.0)),
-            reach=float(robot["reach"]),
-        ),
-        tables=tuple(Table(role=item["role"], **surface_fields(item)) for item in data.get("tables", ())),
-        belt=None if belt is None else Belt(velocity=vec(belt["velocity"]), **surface_fields(belt)),
-        bins=tuple(
-            Bin(
-                name=item["name"],
-                centre=vec(item["centre"]),
-                bottom_z=float(item["bottom_z"]),
-                size=vec(item["size"]),
-                yaw=float(item.get("yaw", 0.0)),
-            )
-            for item in data.get("bins", ())
-        ),
-        boxes=tuple(
-            Box(
-                name=item["name"],
-                colour=item["colour"],
-                size=vec(item["size"]),
-                position=vec(item["position"]),
-                yaw=float(item.get("yaw", 0.0)),
-                target=item.get("target"),
-            )
-            for item in data["boxes"]
-        ),
-        sorting={colour: tuple(targets) for colour, targets in data["sorting"].items()},
-        obstacles=tuple(
-            Obstacle(name=item["name"], centre=vec(item["centre"]), size=vec(item["size"]), yaw=float(item.get("yaw", 0.0)))
-            for item in data.get("obstacles", ())
-        ),
-    )
+def scene_from_dict(data: Mapping[str, Any], source: str | None = None) -> Scene:
+    """A scene from its YAML mapping (the layout of the dataclasses above); ``source`` names it in errors."""
+    return build(Scene, data, source, SceneError)
 
 
 def scene_to_dict(scene: Scene) -> dict[str, Any]:
-    def surface_dict(surface: Surface) -> dict[str, Any]:
-        return dict(
-            name=surface.name,
-            centre=list(surface.centre),
-            size=list(surface.size),
-            top_z=surface.top_z,
-            yaw=surface.yaw,
-            thickness=surface.thickness,
-        )
-
-    data: dict[str, Any] = dict(name=scene.name, description=scene.description)
-    robot = scene.robot
-    data["robot"] = dict(
-        name=robot.name, model=robot.model, position=list(robot.position), yaw=robot.yaw, reach=robot.reach
-    )
-    data["tables"] = [dict(surface_dict(table), role=table.role) for table in scene.tables]
-    if scene.belt is not None:
-        data["belt"] = dict(surface_dict(scene.belt), velocity=list(scene.belt.velocity))
-    data["bins"] = [
-        dict(name=b.name, centre=list(b.centre), bottom_z=b.bottom_z, size=list(b.size), yaw=b.yaw)
-        for b in scene.bins
-    ]
-    data["boxes"] = [
-        {
-            "name": box.name,
-            "colour": box.colour,
-            "size": list(box.size),
-            "position": list(box.position),
-            "yaw": box.yaw,
-            **({"target": box.target} if box.target is not None else {}),
-        }
-        for box in scene.boxes
-    ]
-    data["sorting"] = {colour: list(targets) for colour, targets in scene.sorting.items()}
-    if scene.obstacles:
-        data["obstacles"] = [
-            dict(name=o.name, centre=list(o.centre), size=list(o.size), yaw=o.yaw) for o in scene.obstacles
-        ]
+    """The scene as plain YAML values (`scene_from_dict` reads it back equal); parts it lacks are left out."""
+    data = to_mapping(scene)
+    for key in ("belt", "obstacles"):
+        if not data[key]:
+            del data[key]
+    for box in data["boxes"]:
+        if box["target"] is None:
+            del box["target"]
     return data
 
 

@@ -390,12 +390,12 @@ def test_scene_obstacles_round_trip_and_enter_the_obstacle_set(tmp_path):
 
 
 @pytest.mark.parametrize("obstacle, message", [
-    ({"name": "flat", "centre": [0.3, 0.6, 0.9], "size": [0.1, 0.0, 0.3]}, "'flat' has a non-positive size"),
-    ({"name": "sunk", "centre": [0.3, 0.6, 0.9], "size": [0.1, -0.1, 0.3]}, "'sunk' has a non-positive size"),
-    ({"name": "far", "centre": [0.3, math.inf, 0.9], "size": [0.1, 0.1, 0.3]}, "'far' needs a finite centre"),
-    ({"name": "box_3", "centre": [0.3, 0.6, 0.9], "size": [0.1, 0.1, 0.3]}, "'box_3': the name is already taken"),
-    ({"name": "leg", "centre": [0.0, 0.762, 0.7], "size": [0.1, 0.1, 0.1]}, "'leg' overlaps table_1"),
-    ({"name": "crate", "centre": [0.66, -0.098, 0.85], "size": [0.1, 0.1, 0.1]}, "'crate' overlaps box_0"),
+    ({"name": "flat", "centre": [0.3, 0.6, 0.9], "size": [0.1, 0.0, 0.3]}, "obstacles[0].size: expected a non-empty list of finite positive"),
+    ({"name": "sunk", "centre": [0.3, 0.6, 0.9], "size": [0.1, -0.1, 0.3]}, "obstacles[0].size: expected a non-empty list of finite positive"),
+    ({"name": "far", "centre": [0.3, math.inf, 0.9], "size": [0.1, 0.1, 0.3]}, "obstacles[0].centre[1]: expected a finite number"),
+    ({"name": "box_3", "centre": [0.3, 0.6, 0.9], "size": [0.1, 0.1, 0.3]}, "obstacles[0].name: the name 'box_3' is taken by boxes[3]"),
+    ({"name": "leg", "centre": [0.0, 0.762, 0.7], "size": [0.1, 0.1, 0.1]}, "obstacles[0]: leg overlaps table_1 (tables[2])"),
+    ({"name": "crate", "centre": [0.66, -0.098, 0.85], "size": [0.1, 0.1, 0.1]}, "obstacles[0]: crate overlaps box_0 (boxes[0])"),
 ])
 def test_bad_scene_obstacles_are_rejected(obstacle, message):
     with pytest.raises(SceneError, match=re.escape(message)):
@@ -405,7 +405,7 @@ def test_bad_scene_obstacles_are_rejected(obstacle, message):
 def test_duplicate_scene_obstacles_are_rejected():
     pillar = {"name": "pillar", "centre": [0.3, 0.6, 0.9], "size": [0.1, 0.1, 0.3]}
     moved = dict(pillar, centre=[0.1, 0.6, 0.9])
-    with pytest.raises(SceneError, match="'pillar': the name is already taken"):
+    with pytest.raises(SceneError, match=re.escape("obstacles[1].name: the name 'pillar' is taken by obstacles[0]")):
         scene_from_dict(clutter_with([pillar, moved]))
 
 

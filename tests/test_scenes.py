@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -98,7 +99,7 @@ def _clutter_dict():
 def test_unknown_colour_is_rejected():
     data = _clutter_dict()
     data["boxes"][3]["colour"] = "green"
-    with pytest.raises(SceneError, match="box_3 has unknown colour 'green'"):
+    with pytest.raises(SceneError, match=re.escape("boxes[3].colour: expected one of ['red', 'black'], got 'green'")):
         scene_from_dict(data)
 
 
@@ -106,7 +107,7 @@ def test_overlapping_boxes_are_rejected():
     data = _clutter_dict()
     x, y, z = data["boxes"][0]["position"]
     data["boxes"][1]["position"] = [x + 0.03, y, z]
-    with pytest.raises(SceneError, match="boxes box_0 and box_1 overlap"):
+    with pytest.raises(SceneError, match=re.escape("boxes[1]: box_1 overlaps box_0 (boxes[0])")):
         scene_from_dict(data)
 
 
@@ -120,18 +121,18 @@ def test_touching_boxes_are_accepted():
 def test_floating_box_is_rejected():
     data = _clutter_dict()
     data["boxes"][2]["position"][2] += 0.05
-    with pytest.raises(SceneError, match="box_2 .* does not rest on any table or belt"):
+    with pytest.raises(SceneError, match=r"boxes\[2\].position: box box_2 .* does not rest on any table or belt"):
         scene_from_dict(data)
 
 
 def test_sorting_rule_must_name_known_places_and_targets_must_fit_it():
     data = _clutter_dict()
     data["sorting"]["red"] = ["table_9"]
-    with pytest.raises(SceneError, match=r"names unknown places \['table_9'\]"):
+    with pytest.raises(SceneError, match=re.escape("sorting.red[0]: expected a table of this sorting scene")):
         scene_from_dict(data)
     data = scene_to_dict(load_scene("conveyor"))
     data["boxes"][1]["target"] = "bin_3"  # a black box into a red bin
-    with pytest.raises(SceneError, match="box_1 targets 'bin_3'"):
+    with pytest.raises(SceneError, match=re.escape("boxes[1].target: expected a destination the rule for black boxes")):
         scene_from_dict(data)
 
 
@@ -140,8 +141,47 @@ def test_malformed_yaml_is_reported(tmp_path):
     del data["robot"]
     path = tmp_path / "broken.yaml"
     path.write_text(yaml.safe_dump(data))
-    with pytest.raises(SceneError, match="broken.yaml: malformed scene"):
+    with pytest.raises(SceneError, match="broken.yaml, line 1: robot: missing"):
         load_scene(path)
+
+
+CLUTTER_YAML = (SCENES_DIR / "clutter.yaml").read_text()
+
+
+@pytest.mark.parametrize("old, new, where, message", [
+    ("size: [0.06, 0.06, 0.17], position: [0.66", "size: big, position: [0.66", "line 15: boxes[0].size",
+     "expected a list, got 'big'"),
+    ("position: [0.53, -0.15, 0.821]", "position: [.nan, -0.15, 0.821]", "line 16: boxes[1].position[0]",
+     "expected a finite number, got nan"),
+    ("position: [0.52, -0.03, 0.821]}", "position: [0.52, -0.03, 0.821], weight: 2}", "line 17: boxes[2].weight",
+     "unknown key ['weight']"),
+    ("{name: table_2, role: free", "{name: table_1, role: free", "line 13: tables[3].name",
+     "the name 'table_1' is taken by tables[2]"),
+    ("centre: [0.0, -0.762], size: [0.7112, 0.762]", "centre: [0.0, -0.762], size: [-0.7, 0.762]",
+     "line 13: tables[3].size", "expected a non-empty list of finite positive numbers"),
+    ("centre: [0.0, -0.762]", "centre: [0.0, -0.5]", "line 13: tables[3]", "table_2 overlaps robot_table (tables[0])"),
+    ("yaw: 0.0, reach: 0.8", "yaw: 0.0, reach: -0.8", "line 8: robot.reach", "expected > 0, got -0.8"),
+    ("  black: []", "  black: []\n  black: []", "line 30", "not valid YAML: duplicate key 'black' (first at line 29)"),
+    ("robot: {name: iiwa,", "robot: {name: iiwa,,", "line 8", "not valid YAML"),
+])
+def test_scene_file_errors_name_the_line_and_key(tmp_path, old, new, where, message):
+    assert CLUTTER_YAML.count(old) == 1
+    path = tmp_path / "scene.yaml"
+    path.write_text(CLUTTER_YAML.replace(old, new))
+    with pytest.raises(SceneError) as error:
+        load_scene(path)
+    assert str(error.value).startswith(f"{path}, {where}") and message in str(error.value)
+
+
+def test_a_scene_needs_a_box_and_boxes_start_where_they_can_be_picked():
+    data = _clutter_dict()
+    data["boxes"] = []
+    with pytest.raises(SceneError, match=re.escape("boxes: expected not empty, got []")):
+        scene_from_dict(data)
+    data = _clutter_dict()
+    data["boxes"][0]["position"][:2] = [0.0, -0.1]  # on the robot's own table
+    with pytest.raises(SceneError, match=re.escape("boxes[0].position: box box_0 rests on robot_table, the robot's own")):
+        scene_from_dict(data)
 
 
 def test_oriented_box_overlap_accounts_for_yaw():
