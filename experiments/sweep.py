@@ -10,7 +10,6 @@ Exit status: 0 when every point is solved, 1 when some are not (their errors are
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -18,14 +17,16 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
+from sydebo.cli import ArgumentParser, checked, print_error  # noqa: E402
 from sydebo.errors import SydeboError  # noqa: E402
 from sydebo.sweep import BACKENDS, SweepConfig, pending_points, run_sweep  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="sweep", description=__doc__.split("\n")[0])
     parser.add_argument("config", help="sweep config YAML (experiments/configs/)")
-    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--workers", type=checked(int, "at_least_one"), default=2,
+                        help="parallel worker processes (default 2)")
     parser.add_argument("--out", help="output folder (default: the config's 'out')")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default), ray or dask")
     parser.add_argument("--address", help="the Ray / Dask cluster's address (default: start a local one)")
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
             table = run_sweep(config, workers=args.workers, out=args.out, backend=args.backend, address=args.address,
                               retry_failed=args.retry_failed, progress=progress)
     except SydeboError as error:
-        print(f"sweep: {error}", file=sys.stderr)
+        print_error("sweep", error)
         return 2
     columns = ["name", "status", "n_actions", "total_cost", "nodes_expanded", "to_calls", "time_total"]
     print(table[columns].to_string(index=False))

@@ -49,20 +49,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 2 if status == 2 else 0  # segments the simulator did not follow are reported above, not a failure
 
 
+def plan_inputs(args: argparse.Namespace):
+    """The scene and the `PlannerConfig` that ``plan`` and ``demo`` read, checked (else a `SydeboError`)."""
+    from .planner import PlannerConfig
+    from .scenes import load_scene
+
+    return load_scene(args.scene), PlannerConfig.load(args.config) if args.config else PlannerConfig()
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .errors import SydeboError
-    from .planner import PlannerConfig, plan
+    from .planner import plan
     from .records import save_plan
-    from .scenes import SceneError, load_scene
 
-    try:
-        scene = load_scene(args.scene)
-        config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
-    except (OSError, SceneError, SydeboError) as error:
-        print(f"plan: {error}", file=sys.stderr)
-        return 2
+    scene, config = plan_inputs(args)
     torch.set_num_threads(1)  # the TO tensors are small: threads contend (docs/to.md)
     folder = _run_folder(args.out, f"plan-{scene.name}")
     with tqdm(desc=f"planning {scene.name}", unit=" expansions", file=sys.stderr, dynamic_ncols=True) as bar:
@@ -85,6 +86,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"plan: no plan for {scene.name}: {plans[0].explain()}", file=sys.stderr)
         print(f"report written to {(folder / 'plan.json').resolve()}")
         return 1
+    if not plans[0].actions:  # solved without actions: there is no trajectory to record
+        print(f"{scene.name}: {plans[0].report}; report written to {(folder / 'plan.json').resolve()}")
+        return 0
     tables = []
     for k, p in enumerate(plans):
         save_plan(p, folder if len(plans) == 1 else folder / f"solution_{k}", overwrite=True)
@@ -98,24 +102,27 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def track_inputs(args: argparse.Namespace):
+    """The `SimConfig`, the `Disturbance` (or None) and the feed-forward settings that ``track`` runs with,
+    checked (else a `SydeboError`); the run folder is read by `sydebo.sim.track_run`."""
+    from .sim import Disturbance, SimConfig
+
+    config = SimConfig(joint_damping=args.joint_damping, integrator=args.integrator,
+                       payload_model=not args.no_payload_model)
+    disturbance = Disturbance.load(args.disturbance) if args.disturbance else None
+    return config, disturbance, [f for f, skip in ((True, args.no_feedforward), (False, args.no_pd)) if not skip]
+
+
 def cmd_track(args: argparse.Namespace) -> int:
     """Exit status 0: every segment followed (with feed-forward, or PD only where that is all that
     ran); 1: some segment not followed (listed); 2: the run folder or the options are unusable."""
-    from .errors import SydeboError
     from .records import TRACKING_CSV, TRACKING_FILE, TRACKING_JSON
-    from .sim import Disturbance, SimConfig, track_run
+    from .sim import track_run
 
-    settings = [f for f, skip in ((True, args.no_feedforward), (False, args.no_pd)) if not skip]
-    try:
-        config = SimConfig(joint_damping=args.joint_damping, integrator=args.integrator,
-                           payload_model=not args.no_payload_model)
-        disturbance = Disturbance.load(args.disturbance) if args.disturbance else None
-        torch.set_num_threads(1)  # the reference's dynamics run on small tensors: threads contend (docs/sim.md)
-        reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only,
-                            disturbance=disturbance)
-    except SydeboError as error:
-        print(f"track: {error}", file=sys.stderr)
-        return 2
+    config, disturbance, settings = track_inputs(args)
+    torch.set_num_threads(1)  # the reference's dynamics run on small tensors: threads contend (docs/sim.md)
+    reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only,
+                        disturbance=disturbance)
     first = next(iter(reports.values()))
     print(f"tracked {args.run_dir}: {len(first.segments)} segments, {first.t[-1] - first.t[0]:.2f} s on MuJoCo at "
           f"{1 / config.timestep:.0f} Hz (kp {config.kp:g}, kd {config.kd:g}, joint damping {config.joint_damping}, "
@@ -141,13 +148,6 @@ def cmd_track(args: argparse.Namespace) -> int:
     return 0 if first.followed else 1
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def cmd_figures(args: argparse.Namespace) -> int:
     from .figures import NotebookError, regenerate
 
@@ -161,21 +161,53 @@ def cmd_figures(args: argparse.Namespace) -> int:
     return 0
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with its errors on one line, ``COMMAND: message``, and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog.split()[-1]}: {message} (--help lists the options)\n")
+
+
+def checked(kind: type, check: str):
+    """An argparse ``type``: the option's text as ``kind`` (int or float) passing the named check of
+    `sydebo.config.CHECKS`, as a setting would."""
+    from .config import check_value
+    from .errors import ConfigError
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"got {text!r}") from None
+        try:
+            return check_value("", value, kind, check)
+        except ConfigError as error:
+            raise argparse.ArgumentTypeError(error.detail) from None
+
+    return parse
+
+
+def print_error(command: str, error: Exception) -> None:
+    """An input error as the one line ``COMMAND: message`` on stderr."""
+    print(f"{command}: {' '.join(str(error).split())}", file=sys.stderr)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sydebo", description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="python -m sydebo", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="plan the embedded clutter scene end to end and track it on MuJoCo")
     demo.add_argument("--out", help="run folder (default: runs/demo-TIMESTAMP)")
     demo.add_argument("--scene", default="clutter", help="scene name or YAML (default: the embedded clutter scene)")
     demo.add_argument("--config", default=str(DEMO_CONFIG), help="planner config YAML (default: planner_quick.yaml)")
-    demo.add_argument("--seed", type=int, default=0, help="seed of the IK restarts")
+    demo.add_argument("--seed", type=checked(int, "seed"), default=0, help="seed of the IK restarts")
     demo.add_argument("--no-track", action="store_true", help="plan only, skip the MuJoCo tracking")
     demo.set_defaults(handler=cmd_demo)
     planner = sub.add_parser("plan", help="plan a scene with the bilevel planner and write its run folder")
     planner.add_argument("scene", help="clutter, conveyor or a scene YAML file")
-    planner.add_argument("--solutions", type=_positive_int, default=1, help="K best plans (default 1)")
+    planner.add_argument("--solutions", type=checked(int, "at_least_one"), default=1, help="K best plans (default 1)")
     planner.add_argument("--no-decompose", action="store_true", help="one search over the whole task")
-    planner.add_argument("--seed", type=int, default=0, help="seed of the IK restarts")
+    planner.add_argument("--seed", type=checked(int, "seed"), default=0, help="seed of the IK restarts")
     planner.add_argument("--config", help="planner config YAML (sydebo.planner.PlannerConfig)")
     planner.add_argument("--out", help="run folder (default: runs/plan-SCENE-TIMESTAMP)")
     planner.set_defaults(handler=cmd_plan)
@@ -203,8 +235,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit status 0 on success, 1 for an unsolved task or a failed run, 2 for bad input: a
+    `sydebo.errors.SydeboError` from the door of any command, reported on one line."""
+    from .errors import SydeboError
+
     args = build_parser().parse_args(argv)
-    return args.handler(args)
+    try:
+        return args.handler(args)
+    except SydeboError as error:
+        print_error(args.command, error)
+        return 2
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .errors import ConfigError
+
 NOTEBOOKS_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
 # notebook -> parameters of the paper-size run (docs/notebooks.md)
@@ -65,11 +67,16 @@ def regenerate(figures_dir: str | Path = "figures", workdir: str | Path = "/tmp/
     """Run every figure notebook (``size="paper"`` or ``"small"``) into ``figures_dir``; returns the files.
 
     A notebook that fails (e.g. ``03_scalability`` before the scalability sweep's table exists) does not stop
-    the others; after all have run, `NotebookError` names every failure."""
+    the others; after all have run, `NotebookError` names every failure. A ``figures_dir`` that cannot be
+    made a folder raises `sydebo.errors.ConfigError` before any notebook runs."""
     if size not in ("paper", "small"):
-        raise ValueError(f"size must be 'paper' or 'small', got {size!r}")
+        raise ConfigError(key="size", expected="'paper' or 'small'", got=size)
     figures_dir = Path(figures_dir).resolve()
-    before = set(figures_dir.glob("*")) if figures_dir.exists() else set()
+    try:  # before the notebooks run: a bad folder is refused at once
+        figures_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot be made a folder ({error.strerror})", source=str(figures_dir)) from None
+    before = set(figures_dir.glob("*"))
     failures = []
     for name, paper in PAPER_SIZE.items():
         parameters = dict(paper if size == "paper" else {}, figures_dir=str(figures_dir))

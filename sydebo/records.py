@@ -778,10 +778,10 @@ def _plan_fields() -> tuple[str, ...]:
 def save_plan(plan: Any, directory: str | Path, *, overwrite: bool = False,
               record_config: RecordConfig = RecordConfig()) -> Path:
     """Write a planner `Plan` as a run folder: its trajectories, and its status, costs, subtasks,
-    statistics and report in the metadata (``"plan"``), which `load_plan` reads back. An unsolved plan
-    has no trajectories to record: `RunRecordError` with its report."""
+    statistics and report in the metadata (``"plan"``), which `load_plan` reads back. A plan without
+    actions (unsolved, or nothing to do) has no trajectories to record: `RunRecordError` with its report."""
     if not plan.segments:
-        raise RunRecordError(f"an unsolved plan has no trajectories to save ({plan.status}): {plan.report}")
+        raise RunRecordError(f"a plan without actions has no trajectories to save ({plan.status}): {plan.report}")
     fields = {name: getattr(plan, name) for name in _plan_fields()}
     run = RunData(**{f.name: getattr(plan, f.name) for f in dataclasses.fields(RunData)})
     run.metadata = {**plan.metadata, "plan": fields}

@@ -34,7 +34,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 import pandas as pd
 
-from sydebo.config import load, read_yaml, setting
+from sydebo.config import CHECKS, build, read_yaml, setting
 from sydebo.errors import ConfigError, SydeboError
 from sydebo.planner import PlannerConfig
 from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_conveyor_scene, load_scene
@@ -42,6 +42,7 @@ from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_co
 GENERATORS = {"generated_clutter": generate_clutter_scene, "generated_conveyor": generate_conveyor_scene}
 BUILT_IN_SCENES = ("clutter", "conveyor")
 AXES = ("objects", "group_size", "decompose", "seed", "scene_seed")
+AXIS_CHECKS = {"objects": "at_least_one", "group_size": "at_least_one", "seed": "seed", "scene_seed": "seed"}
 BACKENDS = ("local", "ray", "dask")
 RESULT_FILE = "result.json"  # the completion marker: the point's table row, written atomically, last
 POINT_FILE = "point.json"
@@ -160,7 +161,7 @@ class SweepConfig:
     def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path = ".", source: Path | None = None) -> "SweepConfig":
         """A sweep from its YAML mapping (`SweepSpec`); relative ``planner`` and scene paths are read from
         ``base_dir`` (the config file's folder), ``out`` from the working directory."""
-        spec = load(SweepSpec, data, None if source is None else str(source))
+        spec = build(SweepSpec, data, None if source is None else str(source))
         base_dir = Path(base_dir)
         scene_file = None
         if spec.scenario in BUILT_IN_SCENES:
@@ -219,7 +220,7 @@ def _planner_config(spec: "SweepSpec", base_dir: Path, source, data) -> PlannerC
     elif spec.planner is not None:
         settings = spec.planner
     try:
-        return load(PlannerConfig, _merge(settings, spec.planner_overrides))
+        return build(PlannerConfig, _merge(settings, spec.planner_overrides))
     except ConfigError as error:  # named as the sweep's planner settings, with the overrides merged in
         raise error.located(None if source is None else str(source), key_prefix="planner") from None
 
@@ -230,8 +231,9 @@ def _axis(values, default, name: str, key: str, source, data) -> tuple:
     values = values if isinstance(values, tuple) else (values,)
     if not values:
         raise _spec_error(source, data, key, f"at least one value of '{name}'", [])
-    if name in ("objects", "group_size") and any(v < 1 for v in values):
-        raise _spec_error(source, data, key, f"positive integers for '{name}'", list(values))
+    check = AXIS_CHECKS.get(name)
+    if check is not None and not all(CHECKS[check][0](v) for v in values):
+        raise _spec_error(source, data, key, f"values of '{name}' {CHECKS[check][1]}", list(values))
     return values
 
 

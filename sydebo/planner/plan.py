@@ -8,6 +8,8 @@ import functools
 import time
 from typing import Any
 
+from ..config import check_value
+from ..errors import ConfigError
 from ..query import GeometricQuery, default_query_config, load_query_config
 from ..robot import RobotModel, load_robot
 from ..scenes import Scene, scene_to_dict
@@ -37,10 +39,11 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     A task that cannot be solved gives a `Plan` without segments whose ``status`` says why the search
     stopped and whose `explain()` names the failing subtask, its goals and the reasons (IK, TO status,
     symbolic dead end, budget). Symbolic errors of the scene's problem (e.g. a goal no action achieves)
-    give ``status == "symbolic_error"``.
+    give ``status == "symbolic_error"``. A task with nothing to do (every goal holds at the start, or no
+    box has a destination) gives a solved `Plan` without actions, cost 0, whose report says so.
+    Arguments of the wrong type or range raise `sydebo.errors.ConfigError`.
     """
-    if n_solutions < 1:
-        raise ValueError(f"n_solutions must be >= 1, got {n_solutions}")
+    _check_arguments(scene, n_solutions, decompose, seed, config)
     config = config or PlannerConfig()
     robot = robot or load_robot(scene.robot.model)
     started = time.perf_counter()
@@ -52,8 +55,12 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
         task = problem_from_scene(scene).load()
     except SymbolicError as error:
         report = f"the scene's symbolic problem cannot be solved: {error}"
-        return _failed(common, metadata, "symbolic_error", report, [], {}, {"total": time.perf_counter() - started},
-                       n_solutions)
+        return _without_actions(common, metadata, "symbolic_error", report, [], {},
+                                {"total": time.perf_counter() - started}, n_solutions)
+    if task.goals <= task.initial_state:
+        why = "every goal holds at the start" if task.goals else "no box has a destination under the sorting rule"
+        return _without_actions(common, metadata, "solved", f"nothing to do: {why}", [], {},
+                                {"total": time.perf_counter() - started}, n_solutions, cost=0.0, search_cost=0.0)
 
     telemetry = Telemetry(progress)
     query = make_query(scene, robot, config, seed)
@@ -72,6 +79,16 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     plans = [_assemble(subtasks, solutions, cost, results, query, config, common, metadata, stats, timings)
              for subtasks, solutions, cost in candidates]
     return plans if n_solutions > 1 else plans[0]
+
+
+def _check_arguments(scene, n_solutions, decompose, seed, config) -> None:
+    if not isinstance(scene, Scene):
+        raise ConfigError(key="scene", expected="a sydebo.scenes.Scene", got=type(scene).__name__)
+    check_value("n_solutions", n_solutions, int, "at_least_one")
+    check_value("decompose", decompose, bool)
+    check_value("seed", seed, int, "seed")
+    if config is not None and not isinstance(config, PlannerConfig):
+        raise ConfigError(key="config", expected="a PlannerConfig or None", got=type(config).__name__)
 
 
 def make_query(scene: Scene, robot: RobotModel, config: PlannerConfig, seed: int) -> GeometricQuery:
@@ -139,10 +156,11 @@ def _unsolved(searches, status, common, metadata, stats, timings, n_solutions):
     report = (f"subtask {index + 1} of the chain (objects {sorted(getattr(failed_task, 'objects', ()))}, goals "
               f"{sorted(failed_task.goals)}) failed: {failed_result.explain()}")
     subtasks = [_subtask_entry(t, r, r.best) for t, r in searches]
-    return _failed(common, metadata, status, report, subtasks, stats, timings, n_solutions)
+    return _without_actions(common, metadata, status, report, subtasks, stats, timings, n_solutions)
 
 
-def _failed(common, metadata, status, report, subtasks, stats, timings, n_solutions):
-    failed = Plan(segments=[], metadata=metadata, timings=timings, status=status, report=report, subtasks=subtasks,
-                  stats=stats, **{"search_events": [], **common})
-    return [failed] if n_solutions > 1 else failed
+def _without_actions(common, metadata, status, report, subtasks, stats, timings, n_solutions, **costs):
+    """A plan without segments: a failed one (costs NaN), or one with nothing to do (``costs`` 0)."""
+    empty = Plan(segments=[], metadata=metadata, timings=timings, status=status, report=report, subtasks=subtasks,
+                 stats=stats, **costs, **{"search_events": [], **common})
+    return [empty] if n_solutions > 1 else empty
