@@ -50,11 +50,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def plan_inputs(args: argparse.Namespace):
-    """The scene and the `PlannerConfig` that ``plan`` and ``demo`` read, checked (else a `SydeboError`)."""
-    from .planner import PlannerConfig
+    """The scene and the `PlannerConfig` that ``plan`` and ``demo`` read, checked with the query settings
+    they name (else a `SydeboError`)."""
+    from .planner import PlannerConfig, query_settings
     from .scenes import load_scene
 
-    return load_scene(args.scene), PlannerConfig.load(args.config) if args.config else PlannerConfig()
+    scene = load_scene(args.scene)
+    config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
+    query_settings(scene, config)
+    return scene, config
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -165,7 +169,12 @@ class ArgumentParser(argparse.ArgumentParser):
     """argparse with its errors on one line, ``COMMAND: message``, and exit status 2."""
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog.split()[-1]}: {message} (--help lists the options)\n")
+        self.exit(2, f"{self.prog.split()[-1]}: {_one_line(message)} (--help lists the options)\n")
+
+
+def _one_line(text: str) -> str:
+    """``text`` with every run of white space (line breaks too) as one space."""
+    return " ".join(text.split())
 
 
 def checked(kind: type, check: str):
@@ -190,7 +199,7 @@ def checked(kind: type, check: str):
 
 def print_error(command: str, error: Exception) -> None:
     """An input error as the one line ``COMMAND: message`` on stderr."""
-    print(f"{command}: {' '.join(str(error).split())}", file=sys.stderr)
+    print(f"{command}: {_one_line(str(error))}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:

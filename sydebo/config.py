@@ -69,7 +69,7 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "finite_entries": (_finite, "finite numbers"),
     "finite": (math.isfinite, "a finite number"),
     "interval": (_interval, "[low, high] with 0 <= low < high"),
-    "not_empty": (lambda v: len(v) > 0, "not empty"),
+    "not_empty": (lambda v: len(v) > 0, "a non-empty value"),
     "non_negative_values": (lambda v: all(math.isfinite(x) and x >= 0 for x in v.values()), "costs >= 0"),
     "identifier": (lambda v: IDENTIFIER.fullmatch(v) is not None,
                    "a lower-case name of letters, digits, '_' and '-' that starts with a letter"),
@@ -150,7 +150,7 @@ def read_yaml(path: str | Path, error: type[ConfigError] = ConfigError) -> Any:
         raise error("file not found", source=str(path)) from None
     except IsADirectoryError:
         raise error("is a folder, not a YAML file", source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as problem:
+    except (OSError, ValueError) as problem:  # unreadable, not UTF-8, a NUL in the name
         raise error(f"cannot be read ({getattr(problem, 'strerror', None) or problem})", source=str(path)) from None
     try:
         return yaml.load(text, Loader=_LineLoader)

@@ -71,11 +71,11 @@ def regenerate(figures_dir: str | Path = "figures", workdir: str | Path = "/tmp/
     made a folder raises `sydebo.errors.ConfigError` before any notebook runs."""
     if size not in ("paper", "small"):
         raise ConfigError(key="size", expected="'paper' or 'small'", got=size)
-    figures_dir = Path(figures_dir).resolve()
     try:  # before the notebooks run: a bad folder is refused at once
-        figures_dir.mkdir(parents=True, exist_ok=True)
+        Path(figures_dir).mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise ConfigError(f"cannot be made a folder ({error.strerror})", source=str(figures_dir)) from None
+    figures_dir = Path(figures_dir).resolve()
     before = set(figures_dir.glob("*"))
     failures = []
     for name, paper in PAPER_SIZE.items():

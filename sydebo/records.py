@@ -54,6 +54,7 @@ import torch
 
 from . import playback
 from .config import setting, validate
+from .datafiles import is_file, is_folder
 from .errors import SydeboError
 from .spatial import matrix_to_quaternion
 from .trajectory import N_JOINTS, RunData, Segment, as_rundata
@@ -591,10 +592,10 @@ def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
     ``complete=False``, its ``problems`` listed and an `IncompleteRunWarning`.
     """
     directory = Path(directory)
-    if not directory.is_dir():
+    if not is_folder(directory):
         raise RunRecordError(f"run folder {directory} does not exist")
     mcap_path = directory / MCAP_FILE
-    if not mcap_path.is_file():
+    if not is_file(mcap_path):
         raise RunRecordError(f"run folder {directory} has no {MCAP_FILE}: not a run folder, or the run never started")
     try:
         messages, raw_metadata, problems, has_footer = _read_mcap(mcap_path)

@@ -30,17 +30,18 @@ is a `SceneError` naming the file, the YAML line, the key path and what was expe
 
 from __future__ import annotations
 
+import functools
 import math
 import typing
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
 import yaml
 
-from .config import build, read_yaml, setting, to_mapping, validate
-from .datafiles import DATA_DIR, ROBOTS_DIR, resolve
+from .config import build, check_value, read_yaml, setting, to_mapping, validate
+from .datafiles import DATA_DIR, ROBOTS_DIR, is_file, resolve
 from .errors import ConfigError
 
 SCENES_DIR = DATA_DIR / "scenes"
@@ -54,6 +55,8 @@ TABLE_ROLES: tuple[str, ...] = typing.get_args(TableRole)
 REST_TOLERANCE = 2e-3
 # Boxes may touch; they overlap when they interpenetrate by more than this (m).
 OVERLAP_TOLERANCE = 1e-6
+# Every coordinate and size of a scene lies within this (m): a work cell, not a planet.
+MAX_EXTENT = 1000.0
 # Thickness of a bin's bottom and walls (m).
 BIN_WALL = 0.01
 
@@ -133,8 +136,8 @@ class Robot:
 
     def __post_init__(self) -> None:
         validate(self, SceneError)
-        urdf = resolve(self.model, ROBOTS_DIR, "robot model", SceneError, suffix=".urdf")
-        if not urdf.is_file():
+        urdf = resolve(self.model, ROBOTS_DIR, "robot model", functools.partial(SceneError, key="model"), suffix=".urdf")
+        if not is_file(urdf):
             raise SceneError(key="model", expected="a robot of data/robots/ or a URDF file", got=self.model)
 
     def forward_xy(self) -> np.ndarray:
@@ -397,6 +400,12 @@ def _named_parts(scene: Scene) -> list[tuple[str, Any]]:
 def _validate(scene: Scene) -> None:
     """The rules that involve several parts (the module docstring); each error names the key path."""
     parts = _named_parts(scene)
+    for key, part in parts:
+        for field in fields(part):
+            value = getattr(part, field.name)
+            if isinstance(value, (int, float, tuple)) and np.max(np.abs(value), initial=0.0) > MAX_EXTENT:
+                raise SceneError(key=f"{key}.{field.name}", expected=f"values within +-{MAX_EXTENT:g} (m, m/s, rad)",
+                                 got=list(value) if isinstance(value, tuple) else value)
     first: dict[str, str] = {}
     for key, part in parts:
         if part.name in first:
@@ -494,9 +503,11 @@ BELT_LANE_PITCH = 0.15  # across the belt, within a group (the paper's box_1/box
 JITTER = 0.005  # seeded positional noise, small against every margin above
 
 
-def _group_sizes(n_boxes: int, group_size: int) -> list[int]:
-    if n_boxes < 1 or group_size < 1:
-        raise ValueError(f"need n_boxes >= 1 and group_size >= 1, got {n_boxes}, {group_size}")
+def _group_sizes(n_boxes: int, group_size: int, seed: int) -> list[int]:
+    """The generators' arguments checked (`ConfigError` naming the argument); the sizes of the groups."""
+    check_value("n_boxes", n_boxes, int, "at_least_one")
+    check_value("group_size", group_size, int, "at_least_one")
+    check_value("seed", seed, int, "seed")
     full, rest = divmod(n_boxes, group_size)
     return [group_size] * full + ([rest] if rest else [])
 
@@ -510,8 +521,8 @@ def generate_clutter_scene(n_boxes: int, seed: int = 0, group_size: int = 1) -> 
     out on a grid over one large init table (sized to fit; reach is ignored, this is for the symbolic
     benchmark). ``seed`` jitters positions by a few millimetres without changing the pattern.
     """
+    sizes = _group_sizes(n_boxes, group_size, seed)
     rng = np.random.default_rng(seed)
-    sizes = _group_sizes(n_boxes, group_size)
     lanes = max(1, math.ceil(math.sqrt(len(sizes))))
     depth = group_size * ROW_PITCH + GROUP_GAP
     table_top = 0.736  # as in the built-in clutter scene
@@ -554,11 +565,12 @@ def generate_conveyor_scene(n_boxes: int, seed: int = 0, group_size: int = 1) ->
     on a belt at 0.033 m/s, in groups of ``group_size`` that arrive side by side (the nearer box blocks
     the side approach to the farther one, like the paper's box_1/box_2). Bins as in the built-in scene.
     """
+    sizes = _group_sizes(n_boxes, group_size, seed)
     if group_size > 2:
-        raise ValueError("a 0.4 m belt fits at most two boxes side by side")
+        raise ConfigError(key="group_size", expected="1 or 2: a 0.4 m belt fits at most two boxes side by side",
+                          got=group_size)
     rng = np.random.default_rng(seed)
     base = load_scene("conveyor")
-    sizes = _group_sizes(n_boxes, group_size)
     # Stretch the belt so that it carries every group, from 5 m downstream of the robot on.
     upstream_end = 0.5 + len(sizes) * BELT_PITCH + 5.0
     belt = replace(base.belt, centre=(base.belt.centre[0], (5.0 - upstream_end) / 2), size=(base.belt.size[0], 5.0 + upstream_end))

@@ -35,6 +35,7 @@ from typing import Any, Callable, Iterator, Mapping
 import pandas as pd
 
 from sydebo.config import CHECKS, build, read_yaml, setting
+from sydebo.datafiles import is_file
 from sydebo.errors import ConfigError, SydeboError
 from sydebo.planner import PlannerConfig
 from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_conveyor_scene, load_scene
@@ -168,7 +169,7 @@ class SweepConfig:
             scene_file = SCENES_DIR / f"{spec.scenario}.yaml"
         elif spec.scenario not in GENERATORS:
             scene_file = base_dir / spec.scenario
-            if not scene_file.is_file():
+            if not is_file(scene_file):
                 raise _spec_error(source, data, "scenario", f"one of {sorted(GENERATORS) + list(BUILT_IN_SCENES)} "
                                   f"or a scene file ({scene_file} does not exist)", spec.scenario)
         planner = _planner_config(spec, base_dir, source, data)
@@ -214,9 +215,11 @@ def _planner_config(spec: "SweepSpec", base_dir: Path, source, data) -> PlannerC
     settings: Mapping[str, Any] = {}
     if isinstance(spec.planner, str):
         path = base_dir / spec.planner
-        if not path.is_file():
+        if not is_file(path):
             raise _spec_error(source, data, "planner", "a planner config file", f"{path} (does not exist)")
         settings = read_yaml(path) or {}
+        if not isinstance(settings, Mapping):
+            raise ConfigError(source=str(path), expected="a mapping of planner settings", got=settings)
     elif spec.planner is not None:
         settings = spec.planner
     try:

@@ -176,7 +176,7 @@ def test_scene_file_errors_name_the_line_and_key(tmp_path, old, new, where, mess
 def test_a_scene_needs_a_box_and_boxes_start_where_they_can_be_picked():
     data = _clutter_dict()
     data["boxes"] = []
-    with pytest.raises(SceneError, match=re.escape("boxes: expected not empty, got []")):
+    with pytest.raises(SceneError, match=re.escape("boxes: expected a non-empty value, got []")):
         scene_from_dict(data)
     data = _clutter_dict()
     data["boxes"][0]["position"][:2] = [0.0, -0.1]  # on the robot's own table

@@ -130,7 +130,7 @@ BASE = {"name": "bad", "scenario": "generated_clutter", "out": "unused", "object
     ({"seed": [0, -1]}, r"grids\[0\].seed: expected values of 'seed' in \[0, 2\*\*63\), got \[0, -1\]"),
     ({"decompose": ["yes"]}, r"decompose\[0\]: expected true or false, got 'yes'"),
     ({"grids": [{"seeds": [1]}]}, r"grids\[0\].seeds: unknown key \['seeds'\]"),
-    ({"grids": []}, r"grids: expected not empty"),
+    ({"grids": []}, r"grids: expected a non-empty value"),
     ({"name": None}, r"name: missing \(required\)"),
     ({"planner": "missing.yaml"}, r"planner: expected a planner config file, got '.*missing.yaml \(does not exist\)'"),
     ({"planner_overrides": {"dtt": 0.1}}, r"planner.dtt: unknown key \['dtt'\]"),

@@ -25,9 +25,9 @@ docs/planner.md.
 """
 
 from .config import CARRYING, STAGE2_CONTACT_MODES, STAND_IN_MODES, PlannerConfig, resolve_to_modes
-from .plan import make_query, plan
+from .plan import make_query, plan, query_settings
 from .results import EdgeSolution, Payload, Plan, ProgressFn, PushContact, SegmentSolution, Telemetry
 
 __all__ = ["CARRYING", "EdgeSolution", "Payload", "Plan", "PlannerConfig", "ProgressFn", "PushContact",
-           "STAGE2_CONTACT_MODES", "STAND_IN_MODES", "SegmentSolution", "Telemetry", "make_query", "plan",
+           "STAGE2_CONTACT_MODES", "STAND_IN_MODES", "SegmentSolution", "Telemetry", "make_query", "plan", "query_settings",
            "resolve_to_modes"]

@@ -10,7 +10,7 @@ from typing import Any
 
 from ..config import check_value
 from ..errors import ConfigError
-from ..query import GeometricQuery, default_query_config, load_query_config
+from ..query import GeometricQuery, QueryConfig, default_query_config, load_query_config
 from ..robot import RobotModel, load_robot
 from ..scenes import Scene, scene_to_dict
 from ..search import Root, SearchResult, Solution, search_chain, search_subtask
@@ -91,13 +91,18 @@ def _check_arguments(scene, n_solutions, decompose, seed, config) -> None:
         raise ConfigError(key="config", expected="a PlannerConfig or None", got=type(config).__name__)
 
 
-def make_query(scene: Scene, robot: RobotModel, config: PlannerConfig, seed: int) -> GeometricQuery:
-    """The geometric query of ``scene`` with the config's query settings, discretisation and the IK seed."""
+def query_settings(scene: Scene, config: PlannerConfig, seed: int = 0) -> QueryConfig:
+    """The query settings ``plan`` uses for ``scene``: the config's query file (or the scenario's built-in
+    one) with the config's discretisation and the IK seed; a bad file raises `QueryConfigError`."""
     query_config = load_query_config(config.query) if config.query else default_query_config(scene.scenario)
     overrides = {k: v for k, v in (("dt", config.dt), ("knots_per_segment", config.knots_per_segment)) if v is not None}
     timing = dataclasses.replace(query_config.timing, **overrides)
-    query_config = dataclasses.replace(query_config, timing=timing, ik=dataclasses.replace(query_config.ik, seed=seed))
-    return GeometricQuery(scene, robot, query_config)
+    return dataclasses.replace(query_config, timing=timing, ik=dataclasses.replace(query_config.ik, seed=seed))
+
+
+def make_query(scene: Scene, robot: RobotModel, config: PlannerConfig, seed: int) -> GeometricQuery:
+    """The geometric query of ``scene`` with `query_settings`."""
+    return GeometricQuery(scene, robot, query_settings(scene, config, seed))
 
 
 def _search(task, query: GeometricQuery, config: PlannerConfig, n_solutions: int, decompose: bool,

@@ -22,6 +22,7 @@ from pyperplan.pddl.parser import Parser
 from pyperplan.pddl.tree_visitor import SemanticError
 from pyperplan.task import Task
 
+from sydebo.datafiles import is_file
 from sydebo.symbolic.errors import PDDLError, UnreachableGoalError
 
 SUPPORTED_REQUIREMENTS = frozenset({":strips", ":typing"})
@@ -248,11 +249,7 @@ class _DomainChecker(_Checker):
             if key == ":requirements":
                 self.requirements(section)
             elif key == ":types":
-                for type_name, parent in self.typed_names(section.items[1:], None):
-                    info.types[type_name.text] = parent
-                for type_name, parent in self.typed_names(section.items[1:], None):
-                    if parent != ROOT_TYPE and parent not in info.types:
-                        raise self.fail(type_name, f"type {type_name.text!r} has an undeclared parent type {parent!r}")
+                self.types(section, info)
             elif key == ":constants":
                 info.constants.update((c.text, t) for c, t in self.typed_names(section.items[1:], info.types))
             elif key == ":predicates":
@@ -269,6 +266,25 @@ class _DomainChecker(_Checker):
             else:
                 raise self.fail(section, f"unknown domain section {key!r}")
         return info
+
+    def types(self, section: SList, info: DomainInfo) -> None:
+        """``a b - parent ...``: names (not variables, not the root type), declared parents, no cycle (pyperplan
+        would loop)."""
+        declared = list(self.typed_names(section.items[1:], None))
+        for type_name, parent in declared:
+            if type_name.text.startswith("?"):
+                raise self.fail(type_name, f"type {type_name.text!r} must be a name, not a variable")
+            if type_name.text == ROOT_TYPE:
+                raise self.fail(type_name, f"{ROOT_TYPE!r} is the built-in root type: leave it out of (:types ...)")
+            info.types[type_name.text] = parent
+        for type_name, parent in reversed(declared):  # a type declared twice: its last parent counts
+            if parent != ROOT_TYPE and parent not in info.types:
+                raise self.fail(type_name, f"type {type_name.text!r} has an undeclared parent type {parent!r}")
+            chain = [type_name.text]
+            while chain[-1] != ROOT_TYPE:
+                chain.append(info.types.get(chain[-1], ROOT_TYPE))
+                if chain[-1] in chain[:-1]:
+                    raise self.fail(type_name, f"the types form a cycle: {' - '.join(chain)}")
 
     def variables(self, names: list[Atom]) -> None:
         for name in names:
@@ -421,7 +437,7 @@ def _read(value: str | Path, kind: str) -> tuple[str, str]:
     if isinstance(value, str) and "(" in value:
         return value, f"<{kind} text>"
     path = Path(value)
-    if not path.is_file():
+    if not is_file(path):
         raise PDDLError(str(path), None, f"no such {kind} file")
     return path.read_text(encoding="utf-8"), str(path)
 

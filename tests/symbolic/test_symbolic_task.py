@@ -76,6 +76,11 @@ def test_malformed_problem(old, new, anchor, message):
         ("(on ?b - box ?t - table)", "(on ?b - crate ?t - table)", "(on ?b - crate", "unknown type 'crate'"),
         ("(moved-to-object-top ?r ?b)\n      (not (ready-to-move ?r))", "(moved-to-object-top ?r)\n      (not (ready-to-move ?r))",
          "(moved-to-object-top ?r)\n", "predicate 'moved-to-object-top' takes 2 arguments, got 1"),
+        # type hierarchies pyperplan would loop on or crash over
+        ("red_box black_box - box", "red_box black_box - box\n    box - red_box", "box - red_box",
+         "the types form a cycle: box - red_box - box"),
+        ("robot box table - object", "robot box table ?t - object", "robot box table ?t", "type '\\?t' must be a name"),
+        ("robot box table - object", "object robot box table - object", "object robot", "'object' is the built-in root type"),
     ],
 )
 def test_malformed_domain(tmp_path, old, new, anchor, message):
