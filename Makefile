@@ -63,4 +63,4 @@ bench: $(VENV)/.dev
 	$(PY) benchmarks/bench_collision.py
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache .hypothesis

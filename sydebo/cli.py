@@ -245,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Exit status 0 on success, 1 for an unsolved task or a failed run, 2 for bad input: a
-    `sydebo.errors.SydeboError` from the door of any command, reported on one line."""
+    `sydebo.errors.SydeboError` raised by a command (they check their inputs first), reported on one line."""
     from .errors import SydeboError
 
     args = build_parser().parse_args(argv)

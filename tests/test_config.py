@@ -9,7 +9,7 @@ from typing import Literal
 
 import pytest
 
-from sydebo.config import load, read_yaml, setting, to_mapping, validate
+from sydebo.config import check_value, load, read_yaml, setting, to_mapping, validate
 from sydebo.errors import ConfigError, SydeboError
 from sydebo.planner import PlannerConfig
 from sydebo.query import QueryConfig, load_query_config
@@ -117,3 +117,27 @@ def test_read_yaml_keeps_lines(tmp_path):
     path.write_text("a: 1\nb:\n  c: 2\n")
     data = read_yaml(path)
     assert data == {"a": 1, "b": {"c": 2}} and data.lines == {"a": 1, "b": 2} and data["b"].lines == {"c": 3}
+
+
+def test_documents_and_files_that_are_not_settings(tmp_path):
+    path = tmp_path / "planner.yaml"
+    path.write_text("dt: 0.05\nrefine: false\ndt: 0.1\n")
+    with pytest.raises(ConfigError, match=r"planner.yaml, line 3: not valid YAML: duplicate key 'dt' \(first at line 1\)"):
+        PlannerConfig.load(path)
+    path.write_text("planner_quick.yaml\n")  # a document that is a string is never taken for a path
+    with pytest.raises(ConfigError, match="planner.yaml: expected a mapping of PlannerConfig settings, got 'planner_quick.yaml'"):
+        PlannerConfig.load(path)
+    with pytest.raises(ConfigError, match="is a folder, not a YAML file"):
+        PlannerConfig.load(tmp_path)
+    with pytest.raises(ConfigError, match=r"cannot be read \(File name too long\)"):
+        PlannerConfig.load(tmp_path / ("x" * 300 + ".yaml"))
+    with pytest.raises(ConfigError, match=r"search.node_budget: expected an integer in \[-2\*\*63, 2\*\*63\), got 1000000"):
+        PlannerConfig.from_dict({"search": {"node_budget": 10**30}})
+
+
+def test_check_value_checks_an_argument_as_a_field():
+    assert check_value("seed", 3, int, "seed") == 3 and check_value("rate", 2, float, "positive") == 2.0
+    for value, message in [(-1, r"seed: expected in \[0, 2\*\*63\), got -1"), (True, "seed: expected an integer, got True"),
+                           (1.5, "seed: expected an integer, got 1.5")]:
+        with pytest.raises(ConfigError, match=message):
+            check_value("seed", value, int, "seed")

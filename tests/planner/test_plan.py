@@ -70,6 +70,16 @@ def test_unreachable_goal_is_reported(scene, robot):
     assert "subtask 1" in report and "(on box_0 table_1)" in report and "no IK solution" in report
 
 
+def test_a_task_with_nothing_to_do_is_solved_without_actions(scene, robot):
+    red, black = scene.boxes
+    goal = scene.tables_with_role("goal")[0]
+    delivered = dataclasses.replace(red, position=(*goal.centre, red.position[2]))
+    for boxes, why in [((black,), "no box has a destination under the sorting rule"),
+                       ((delivered, black), "every goal holds at the start")]:
+        result = plan(dataclasses.replace(scene, boxes=boxes), config=STAGE1, robot=robot)
+        assert (result.status, result.actions, result.cost, result.report) == ("solved", [], 0.0, f"nothing to do: {why}")
+
+
 def test_budget_stops_the_search(scene, robot):
     config = dataclasses.replace(STAGE1, search=SearchConfig(node_budget=2))
     result = plan(scene, config=config, robot=robot)
