@@ -307,7 +307,7 @@ class Scene:
     only moved (to a free table) when they are in the way. Validated on construction (the module
     docstring says what is checked)."""
 
-    name: str = setting("identifier")
+    name: str = setting("not_empty")
     robot: Robot
     boxes: tuple[Box, ...] = setting("not_empty")
     sorting: Mapping[str, tuple[str, ...]]

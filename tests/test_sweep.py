@@ -108,7 +108,8 @@ def test_failing_points_are_recorded_not_raised(tmp_path):
     table = run_sweep(config, workers=2)
     raised, unsolved = table.to_dict("records")
     assert raised["status"] == "error" and not raised["solved"]
-    assert raised["error"] == "ValueError: a 0.4 m belt fits at most two boxes side by side"
+    assert raised["error"] == ("ConfigError: group_size: expected 1 or 2: a 0.4 m belt fits at most two boxes side by "
+                               "side, got 3")
     assert "generate_conveyor_scene" in (Path(raised["run_dir"]) / "error.txt").read_text()
     assert unsolved["status"] == "node_budget" and not unsolved["solved"] and unsolved["n_actions"] == 0
     assert "node budget spent" in unsolved["error"] and unsolved["nodes_expanded"] == 1

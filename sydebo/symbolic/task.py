@@ -224,6 +224,8 @@ class _Checker:
     def conjunction(self, formula: SExpr, allow_negation: bool) -> Iterator[SList]:
         """The atoms of an atom, ``(and ...)`` or (in effects) ``(not atom)``."""
         formula = self.slist(formula, "a formula")
+        if not formula.items:  # pyperplan fails on it without a place
+            raise self.fail(formula, "empty formula (): write (and) for none")
         head = formula.head()
         if head == "and":
             for part in formula.items[1:]:
@@ -235,7 +237,7 @@ class _Checker:
         elif head in UNSUPPORTED_HEADS:
             place = "an effect" if allow_negation else "a precondition"
             raise self.fail(formula, f"{head!r} is not allowed in {place} (typed STRIPS only)")
-        elif formula.items:
+        else:
             yield formula
 
 

@@ -87,14 +87,15 @@ def test_budget_stops_the_search(scene, robot):
 
 
 def test_blocked_bin_is_reported_with_its_subgoal(robot):
-    """A lid over bin_1 (a slab just above its rim): the black box bound for it cannot be released there;
-    the plan ends with a report naming the subgoal and the reason, not an exception or an endless search."""
+    """A lid over bin_1 (a slab just above its rim, under the belt): the black box bound for it cannot be
+    released there; the plan ends with a report naming the subgoal and the reason, not an exception or an
+    endless search."""
     from sydebo.scenes import Table
 
     scene = generate_conveyor_scene(2, seed=0)
     bin_1 = [b for b in scene.bins if b.name == "bin_1"][0]
     lid = Table(name="lid", centre=bin_1.centre, size=(bin_1.size[1] + 0.1, bin_1.size[0] + 0.1),
-                top_z=bin_1.rim_z + 0.03, yaw=bin_1.yaw, role="robot")
+                top_z=bin_1.rim_z + 0.01, thickness=0.005, yaw=bin_1.yaw, role="robot")
     blocked = dataclasses.replace(scene, tables=(*scene.tables, lid))
     config = dataclasses.replace(STAGE1, search=SearchConfig(node_budget=100, time_budget=120.0))
     result = plan(blocked, config=config, robot=robot)

@@ -54,6 +54,7 @@ def test_grounding_keeps_the_fluent_obstruction_facts():
         ("(:domain object-sorting)", "(:domain sorting)", "(:domain sorting)", "problem is for domain 'sorting'"),
         ("(on a goal)\n", "(not (on b goal))\n", "(not (on b goal))", "'not' is not allowed in a precondition"),
         ("(:init", "(:initial", "(:initial", "unknown problem section ':initial'"),
+        ("(on a goal)\n", "(on a goal)\n    ()\n", "    ()\n", "empty formula \\(\\): write \\(and\\) for none"),
     ],
 )
 def test_malformed_problem(old, new, anchor, message):
