@@ -34,7 +34,8 @@ from typing import Any, Callable, Iterator, Mapping
 
 import pandas as pd
 
-from sydebo.config import load, read_yaml, setting
+from sydebo.config import CHECKS, build, read_yaml, setting
+from sydebo.datafiles import is_file
 from sydebo.errors import ConfigError, SydeboError
 from sydebo.planner import PlannerConfig
 from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_conveyor_scene, load_scene
@@ -42,6 +43,7 @@ from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_co
 GENERATORS = {"generated_clutter": generate_clutter_scene, "generated_conveyor": generate_conveyor_scene}
 BUILT_IN_SCENES = ("clutter", "conveyor")
 AXES = ("objects", "group_size", "decompose", "seed", "scene_seed")
+AXIS_CHECKS = {"objects": "at_least_one", "group_size": "at_least_one", "seed": "seed", "scene_seed": "seed"}
 BACKENDS = ("local", "ray", "dask")
 RESULT_FILE = "result.json"  # the completion marker: the point's table row, written atomically, last
 POINT_FILE = "point.json"
@@ -160,14 +162,14 @@ class SweepConfig:
     def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path = ".", source: Path | None = None) -> "SweepConfig":
         """A sweep from its YAML mapping (`SweepSpec`); relative ``planner`` and scene paths are read from
         ``base_dir`` (the config file's folder), ``out`` from the working directory."""
-        spec = load(SweepSpec, data, None if source is None else str(source))
+        spec = build(SweepSpec, data, None if source is None else str(source))
         base_dir = Path(base_dir)
         scene_file = None
         if spec.scenario in BUILT_IN_SCENES:
             scene_file = SCENES_DIR / f"{spec.scenario}.yaml"
         elif spec.scenario not in GENERATORS:
             scene_file = base_dir / spec.scenario
-            if not scene_file.is_file():
+            if not is_file(scene_file):
                 raise _spec_error(source, data, "scenario", f"one of {sorted(GENERATORS) + list(BUILT_IN_SCENES)} "
                                   f"or a scene file ({scene_file} does not exist)", spec.scenario)
         planner = _planner_config(spec, base_dir, source, data)
@@ -213,13 +215,15 @@ def _planner_config(spec: "SweepSpec", base_dir: Path, source, data) -> PlannerC
     settings: Mapping[str, Any] = {}
     if isinstance(spec.planner, str):
         path = base_dir / spec.planner
-        if not path.is_file():
+        if not is_file(path):
             raise _spec_error(source, data, "planner", "a planner config file", f"{path} (does not exist)")
         settings = read_yaml(path) or {}
+        if not isinstance(settings, Mapping):
+            raise ConfigError(source=str(path), expected="a mapping of planner settings", got=settings)
     elif spec.planner is not None:
         settings = spec.planner
     try:
-        return load(PlannerConfig, _merge(settings, spec.planner_overrides))
+        return build(PlannerConfig, _merge(settings, spec.planner_overrides))
     except ConfigError as error:  # named as the sweep's planner settings, with the overrides merged in
         raise error.located(None if source is None else str(source), key_prefix="planner") from None
 
@@ -230,8 +234,9 @@ def _axis(values, default, name: str, key: str, source, data) -> tuple:
     values = values if isinstance(values, tuple) else (values,)
     if not values:
         raise _spec_error(source, data, key, f"at least one value of '{name}'", [])
-    if name in ("objects", "group_size") and any(v < 1 for v in values):
-        raise _spec_error(source, data, key, f"positive integers for '{name}'", list(values))
+    check = AXIS_CHECKS.get(name)
+    if check is not None and not all(CHECKS[check][0](v) for v in values):
+        raise _spec_error(source, data, key, f"values of '{name}' {CHECKS[check][1]}", list(values))
     return values
 
 

@@ -108,7 +108,8 @@ def test_failing_points_are_recorded_not_raised(tmp_path):
     table = run_sweep(config, workers=2)
     raised, unsolved = table.to_dict("records")
     assert raised["status"] == "error" and not raised["solved"]
-    assert raised["error"] == "ValueError: a 0.4 m belt fits at most two boxes side by side"
+    assert raised["error"] == ("ConfigError: group_size: expected 1 or 2: a 0.4 m belt fits at most two boxes side by "
+                               "side, got 3")
     assert "generate_conveyor_scene" in (Path(raised["run_dir"]) / "error.txt").read_text()
     assert unsolved["status"] == "node_budget" and not unsolved["solved"] and unsolved["n_actions"] == 0
     assert "node budget spent" in unsolved["error"] and unsolved["nodes_expanded"] == 1
@@ -126,10 +127,11 @@ BASE = {"name": "bad", "scenario": "generated_clutter", "out": "unused", "object
     ({"scenario": "kitchen"}, r"scenario: expected one of .* or a scene file .*kitchen does not exist"),
     ({"objects": None}, r"grids\[0\].objects: expected the object counts of a generated scenario"),
     ({"objects": [1, None]}, r"objects\[1\]: expected an integer, got None"),
-    ({"objects": [0, 2]}, r"grids\[0\].objects: expected positive integers for 'objects', got \[0, 2\]"),
+    ({"objects": [0, 2]}, r"grids\[0\].objects: expected values of 'objects' >= 1, got \[0, 2\]"),
+    ({"seed": [0, -1]}, r"grids\[0\].seed: expected values of 'seed' in \[0, 2\*\*63\), got \[0, -1\]"),
     ({"decompose": ["yes"]}, r"decompose\[0\]: expected true or false, got 'yes'"),
     ({"grids": [{"seeds": [1]}]}, r"grids\[0\].seeds: unknown key \['seeds'\]"),
-    ({"grids": []}, r"grids: expected not empty"),
+    ({"grids": []}, r"grids: expected a non-empty value"),
     ({"name": None}, r"name: missing \(required\)"),
     ({"planner": "missing.yaml"}, r"planner: expected a planner config file, got '.*missing.yaml \(does not exist\)'"),
     ({"planner_overrides": {"dtt": 0.1}}, r"planner.dtt: unknown key \['dtt'\]"),
