@@ -3,7 +3,8 @@ the dynamics algorithms need.
 
 Rotation helpers (any batch shape ``[...]``): `rpy_to_matrix` (URDF roll-pitch-yaw), `skew`,
 `quaternion_to_matrix` / `matrix_to_quaternion` (unit quaternions (w, x, y, z)), `yaw_pose`, `yaw_quaternion`,
-`rotation_error`, `angle_of_rotation`, `rotation_log`.
+`rotation_error`, `angle_of_rotation`, `rotation_log`. Linear algebra: `least_squares` (reproducible to the
+last bit, unlike ``torch.linalg.lstsq`` on the CPU).
 
 The dynamics algorithms work on columns: a motion vector (angular, linear) or force (moment, force)
 of a whole batch is one ``[6, M]`` tensor, optionally with a direction axis ``[6, T, M]``. Rows are
@@ -527,3 +528,17 @@ def rotation_log(rotation: torch.Tensor) -> torch.Tensor:
         axis = torch.where((axis * vee).sum(-1, keepdim=True) < 0, -axis, axis)
         log = torch.where(near_pi[..., None], axis * angle[..., None], log)
     return log
+
+
+def least_squares(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """x [..., n, k] solving a x = b in the least-squares sense for a full-rank a [..., m, n] and b [..., m, k]:
+    the minimiser of ||a x - b|| for m >= n, the minimum-norm solution for m < n; by Householder QR (of a,
+    or of its transpose) and a triangular solve. ``torch.linalg.lstsq`` on the CPU (MKL's gelsy) returns
+    results that change in the last bits with where its input lies in memory (the same 7 x 6 systems at
+    different offsets differed by up to 2.5e-13, and planned wrenches from run to run by up to 2.1e-15);
+    this one depends on the values alone, and is as accurate on the arm's 6 x 7 frame Jacobians."""
+    if a.shape[-2] >= a.shape[-1]:
+        q, r = torch.linalg.qr(a)  # a = q r, q [m, n] orthonormal columns, r [n, n] upper triangular
+        return torch.linalg.solve_triangular(r, q.mT @ b, upper=True)
+    q, r = torch.linalg.qr(a.mT)  # a = r^T q^T: x = q y with r^T y = b lies in a's row space
+    return q @ torch.linalg.solve_triangular(r.mT, b, upper=False)

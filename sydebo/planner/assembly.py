@@ -22,7 +22,7 @@ from ..dynamics import forward_dynamics, rnea
 from ..kinematics import frame_jacobian
 from ..query import GeometricQuery
 from ..robot import STANDARD_GRAVITY
-from ..spatial import matrix_to_quaternion
+from ..spatial import least_squares, matrix_to_quaternion
 from ..trajectory import Segment
 from .config import CARRYING
 from .results import EdgeSolution, PushContact, SegmentSolution
@@ -134,7 +134,8 @@ def wrenches(piece: SegmentSolution, query: GeometricQuery) -> np.ndarray:
     Carrying (the box merged into the arm, `sydebo.robot.with_payload`): the torques beyond the bare arm's
     inverse dynamics at the same motion, Δτ = τ − RNEA_arm(q, q̇, q̈) with q̈ the loaded arm's forward
     dynamics, are Jᵀ λ for the TCP Jacobian J (6 × 7, full rank away from singularities): λ = (Jᵀ)⁺ Δτ,
-    exactly the box's m (a − g) and its torque. Pushing (stage 2 in the push mode): the model's contact
+    exactly the box's m (a − g) and its torque (`sydebo.spatial.least_squares`: the same bits in every
+    run). Pushing (stage 2 in the push mode): the model's contact
     force of each interval (x_{k+1}'s λ, in the contact frame n, t, z) in world axes, with its torque about
     the TCP from the contact point's offset (zero: `sydebo.to.contact.push_problem` pushes at the TCP)."""
     s, robot = piece.segment, query.robot
@@ -147,7 +148,7 @@ def wrenches(piece: SegmentSolution, query: GeometricQuery) -> np.ndarray:
         qdd = forward_dynamics(piece.payload.model, q, qd, u)
         extra = u - rnea(robot, q, qd, qdd)
         jacobian = frame_jacobian(robot, q, robot.tcp_frame)  # base axes
-        local = torch.linalg.lstsq(jacobian.mT, extra[..., None]).solution[..., 0].cpu().numpy()
+        local = least_squares(jacobian.mT, extra[..., None])[..., 0].cpu().numpy()
         lam = np.concatenate((local[:, :3] @ rotation.T, local[:, 3:] @ rotation.T), 1)
     elif piece.contact is not None:
         contact = piece.contact

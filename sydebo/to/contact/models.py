@@ -39,7 +39,7 @@ from sydebo.config import setting, validate
 from sydebo.ballistics import landing_point
 from sydebo.kinematics import body_poses
 from sydebo.robot import STANDARD_GRAVITY
-from sydebo.spatial import constants, quaternion_to_matrix, rotation_error
+from sydebo.spatial import constants, least_squares, quaternion_to_matrix, rotation_error
 
 BAUMGARTE_RATE = 50.0  # 1/s: critically damped, time constant 20 ms (2 dt at dt = 0.01)
 SLIDING_SPEED = 1e-3  # m/s: Coulomb friction smoothed as v / sqrt(|v|^2 + SLIDING_SPEED^2)
@@ -404,7 +404,7 @@ class ConstrainedArmModel:
 
     def static_force(self, terms: ObjectTerms) -> torch.Tensor:
         """lambda that holds the object at rest (J_obj^T lambda = -F_obj), least squares."""
-        return torch.linalg.lstsq(terms.object_jacobian.mT, -terms.force[..., None]).solution[..., 0]
+        return least_squares(terms.object_jacobian.mT, -terms.force[..., None])[..., 0]
 
     def outputs(self, phys, params):
         raise NotImplementedError
