@@ -10,7 +10,9 @@ one ``expand`` per node as the search does, and every ``inverse_kinematics`` cal
 batch per ``--random-batches`` size: reachable targets (FK of uniform q in the query's box) with
 uniform random seeds, the query's IK options. Every batch is replayed into:
 
-- sydebo: the same call (damped least squares, adaptive damping, monotone steps projected onto the box).
+- sydebo: the same call with each step rule of ``kinematics.STEP_RULES`` ("sydebo descent": a projected
+  step taken only when it lowers the error, adaptive damping; "sydebo projected": every projected step
+  taken, damping 1e-9 + 0.1 |e|^2); the first is the reference of the "vs ref" and "same" columns.
 - pytorch-kinematics 0.10.0 ``PseudoInverseIK`` on a float64 chain to the IK frame, the query's box
   (planning limits less the joint margin) as the chain's limits, the same tolerances and iteration
   cap, from the same starts per target (``tests/pk_oracle.py``), in the configurations of
@@ -18,11 +20,11 @@ uniform random seeds, the query's IK options. Every batch is replayed into:
 
 Success is judged alike for every solver: FK of the returned q (``sydebo.kinematics.frame_pose``,
 equal to pytorch-kinematics' to 1e-15, tests/test_kinematics_oracle.py) within the position and
-rotation tolerances, and q within the box. "same" counts the targets whose outcome equals sydebo's;
+rotation tolerances, and q within the box. "same" counts the targets whose outcome equals the reference's;
 |q-seed| (rad), position and rotation errors (medians) are over the targets every solver solved.
 Times are per batch, solver set-up included, the median over ``--rounds`` rounds that run every
-solver on every batch in turn; "vs sydebo" is sydebo's total time over the solver's in the same run
-(> 1: faster than sydebo); ms/iter is the total time over the summed per-batch iteration counts.
+solver on every batch in turn; "vs ref" is the reference's total time over the solver's in the same
+run (> 1: faster than the reference); ms/iter is the total time over the summed per-batch iteration counts.
 
 A last table times the kernels underneath, per call at batch sizes ``--fk-batches`` (uniform q in the
 URDF box): the IK frame's pose (``frame_pose`` / ``SerialChain.forward_kinematics``), its Jacobian
@@ -44,7 +46,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import sydebo.query.query as query_module  # noqa: E402
+import sydebo.query.ik as ik_module  # noqa: E402
 from sydebo import kinematics  # noqa: E402
 from sydebo.query import GeometricQuery, default_query_config  # noqa: E402
 from sydebo.robot import load_robot  # noqa: E402
@@ -78,13 +80,13 @@ class Call:
 def record_calls(robot, scenes: tuple[str, ...], depth: int) -> list[Call]:
     """The IK calls of ``depth`` levels of breadth-first expansion of each scene's search tree."""
     calls: list[Call] = []
-    solve = query_module.inverse_kinematics
+    solve = ik_module.inverse_kinematics
 
-    def recording(ik_robot, target, q_seed=None, **options):
+    def recording(ik_robot, target, q_seed=None, step_rule="descent", **options):  # each solver sets its own rule
         calls.append(Call(scene, ik_robot.planning_limits.q_max.clone(), target.clone(), q_seed.clone(), options))
-        return solve(ik_robot, target, q_seed=q_seed, **options)
+        return solve(ik_robot, target, q_seed=q_seed, step_rule=step_rule, **options)
 
-    query_module.inverse_kinematics = recording  # the query module binds the name at import
+    ik_module.inverse_kinematics = recording  # the query's IK module binds the name at import
     try:
         for scene in scenes:
             loaded = load_scene(scene)
@@ -98,7 +100,7 @@ def record_calls(robot, scenes: tuple[str, ...], depth: int) -> list[Call]:
                     children += [(s, (r.world, r.robot)) for (_, s), r in zip(successors, requests) if r.feasible]
                 frontier = children
     finally:
-        query_module.inverse_kinematics = solve
+        ik_module.inverse_kinematics = solve
     return calls
 
 
@@ -106,20 +108,21 @@ def random_calls(robot, sizes: list[int], scene: str) -> list[Call]:
     """One batch per size: reachable targets in the box of ``scene``'s query config, random seeds."""
     ik = default_query_config(load_scene(scene).scenario).ik
     q_max = robot.planning_limits.q_max - ik.joint_margin
-    options = dict(frame=ik.frame, n_seeds=ik.n_seeds, position_tolerance=ik.position_tolerance,
+    options = dict(frame=robot.tcp_frame, n_seeds=ik.n_seeds, position_tolerance=ik.position_tolerance,
                    rotation_tolerance=ik.rotation_tolerance, max_iterations=ik.max_iterations, seed=ik.seed)
     calls = []
     for size in sizes:
         generator = torch.Generator().manual_seed(size)
         q_true, q_seed = ((2 * torch.rand(2, size, robot.nq, generator=generator, dtype=robot.dtype) - 1) * q_max)
-        calls.append(Call(f"random {size}", q_max, kinematics.frame_pose(robot, q_true, ik.frame), q_seed, options))
+        calls.append(Call(f"random {size}", q_max, kinematics.frame_pose(robot, q_true, robot.tcp_frame), q_seed, options))
     return calls
 
 
-def solve_sydebo(robot, call: Call) -> tuple[torch.Tensor, int]:
+def solve_sydebo(robot, call: Call, step_rule: str) -> tuple[torch.Tensor, int]:
     limits = dataclasses.replace(robot.planning_limits, q_max=call.q_max)
     ik_robot = dataclasses.replace(robot, planning_limits=limits)
-    result = kinematics.inverse_kinematics(ik_robot, call.target, q_seed=call.q_seed, **call.options)
+    result = kinematics.inverse_kinematics(ik_robot, call.target, q_seed=call.q_seed, step_rule=step_rule,
+                                           **call.options)
     return result.q, result.iterations
 
 
@@ -192,7 +195,8 @@ def main() -> None:
     (frame,) = {call.options["frame"] for call in calls}  # the query's IK frame
     chain = serial_chain(float64_chain(robot.urdf_path), frame)
     starts = [call.starts for call in calls]
-    solvers = {"sydebo": lambda k: solve_sydebo(robot, calls[k])}
+    solvers = {f"sydebo {rule}": lambda k, rule=rule: solve_sydebo(robot, calls[k], rule) for rule in kinematics.STEP_RULES}
+    reference = next(iter(solvers))
     for name, options in PK_CONFIGS.items():
         solvers[name] = lambda k, options=options: solve_pk(chain, calls[k], starts[k], options)
 
@@ -214,7 +218,7 @@ def main() -> None:
           f"{torch.get_num_threads()} thread(s), cpu, float64, frame {frame}; {len(recorded)} query IK batches from "
           f"{args.depth} level(s) of {', '.join(args.scenes)} ({sum(recorded)} targets, "
           f"{min(recorded)}-{max(recorded)} per batch); random batches of {args.random_batches}; medians of {args.rounds} rounds\n")
-    header = (f"{'batches':<10} {'solver':<28} | {'solved':>9} {'same':>5} | {'total s':>7} {'vs sydebo':>9} "
+    header = (f"{'batches':<10} {'solver':<28} | {'solved':>9} {'same':>5} | {'total s':>7} {'vs ref':>9} "
               f"{'ms/batch':>8} {'ms/target':>9} | {'iter mean':>9} {'max':>4} {'ms/iter':>7} | "
               f"{'|q-seed|':>8} {'pos mm':>6} {'rot mrad':>8}")
     print(header)
@@ -224,14 +228,14 @@ def main() -> None:
                   for name in solvers}
         common = torch.stack([ok for ok, _, _ in judged.values()]).all(0)
         seed = torch.cat([calls[k].q_seed for k in members])
-        reference_total = sum(statistics.median(times["sydebo"][k]) for k in members)
+        reference_total = sum(statistics.median(times[reference][k]) for k in members)
         for name in solvers:
             ok, position, rotation = judged[name]
             q = torch.cat([outcomes[name][k][0] for k in members])
             per_batch = [statistics.median(times[name][k]) for k in members]
             iterations = [outcomes[name][k][1] for k in members]
             total = sum(per_batch)
-            same = int((ok == judged["sydebo"][0]).sum())
+            same = int((ok == judged[reference][0]).sum())
             print(f"{group:<10} {name:<28} | {f'{int(ok.sum())}/{len(ok)}':>9} {same:>5} | "
                   f"{total:>7.2f} {reference_total / total:>9.2f} {1e3 * statistics.median(per_batch):>8.1f} "
                   f"{1e3 * total / len(ok):>9.2f} | {statistics.mean(iterations):>9.1f} {max(iterations):>4} "

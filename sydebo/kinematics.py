@@ -112,6 +112,7 @@ class IKResult:
 
 
 STALL_WINDOW = 10  # IK iterations between progress checks
+STEP_RULES = ("descent", "projected")
 
 
 class IKInputError(SydeboError):
@@ -130,16 +131,20 @@ def inverse_kinematics(
     max_iterations: int = 100,
     limits: str = "planning",
     seed: int = 0,
+    step_rule: str = "descent",
 ) -> IKResult:
     """Solve frame pose = target for a batch of targets [..., 4, 4] under joint limits.
 
-    Damped least squares (Levenberg-Marquardt with an adaptive damping per sample) on the 6-D
-    error (position, so(3) log of the rotation error), run for every target from ``n_seeds``
-    starts at once: ``q_seed`` (when given, broadcast to the targets) and uniform random joint
-    vectors within the limits from a generator seeded with ``seed``. Each step is projected onto
-    the joint box: ``limits="planning"`` (the optimiser's box, ``robot.planning_limits.q_max``) or
-    ``"urdf"``. Among the starts that meet the tolerances the one closest to ``q_seed`` (or with the
-    smallest error) is returned. ``orientation=False`` solves for the position alone.
+    Damped least squares on the 6-D error e (position, so(3) log of the rotation error), run for
+    every target from ``n_seeds`` starts at once: ``q_seed`` (when given, broadcast to the targets)
+    and uniform random joint vectors within the limits from a generator seeded with ``seed``. Each
+    step is projected onto the joint box: ``limits="planning"`` (the optimiser's box,
+    ``robot.planning_limits.q_max``) or ``"urdf"``. ``step_rule``: ``"descent"`` (Levenberg-Marquardt:
+    a projected step is taken only when it lowers ‖e‖, the damping per start halved after a taken
+    step and quadrupled after a refused one) or ``"projected"`` (every projected step is taken, the
+    damping 1e-9 + 0.1 ‖e‖²: a start pressed against a face of the box slides along it instead of
+    stopping there). Among the starts that meet the tolerances the one closest to ``q_seed`` (or
+    with the smallest error) is returned. ``orientation=False`` solves for the position alone.
     """
     if target.shape[-2:] != (4, 4):
         raise IKInputError(f"target must have shape [..., 4, 4], got {list(target.shape)}")
@@ -156,6 +161,9 @@ def inverse_kinematics(
         lower, upper = robot.q_lower, robot.q_upper
     else:
         raise IKInputError(f"limits must be 'planning' or 'urdf', got {limits!r}")
+    if step_rule not in STEP_RULES:
+        raise IKInputError(f"step_rule must be one of {list(STEP_RULES)}, got {step_rule!r}")
+    descent = step_rule == "descent"
     robot.frame(frame)  # unknown frame -> KeyError naming the known ones
     batch = target.shape[:-2]
     n = robot.nq
@@ -200,16 +208,19 @@ def inverse_kinematics(
             finished = finished & (done[0] | stalled[0])
         if bool(finished.all()):
             break
+        if not descent:
+            damping = 1e-9 + 0.1 * err.square().sum(-1)
         jac = frame_jacobian(robot, q, frame)[..., :rows, :]
         jjt = jac @ jac.transpose(-1, -2) + damping[..., None, None] * eye
         step = (jac.transpose(-1, -2) @ torch.linalg.solve(jjt, err[..., None]))[..., 0]
         candidate = torch.clamp(q + step, lower, upper)
         new_err, new_pose = error_of(candidate)
-        better = (new_err.norm(dim=-1) < err.norm(dim=-1)) & ~done
-        q = torch.where(better[..., None], candidate, q)
-        err = torch.where(better[..., None], new_err, err)
-        pose = torch.where(better[..., None, None], new_pose, pose)
-        damping = torch.where(better, damping * 0.5, damping * 4.0).clamp(1e-6, 1e3)
+        taken = ~done & ((new_err.norm(dim=-1) < err.norm(dim=-1)) if descent else True)
+        q = torch.where(taken[..., None], candidate, q)
+        err = torch.where(taken[..., None], new_err, err)
+        pose = torch.where(taken[..., None, None], new_pose, pose)
+        if descent:
+            damping = torch.where(taken, damping * 0.5, damping * 4.0).clamp(1e-6, 1e3)
     pos_err, rot_err = pose_error(pose, goal)
     ok = (pos_err <= position_tolerance) & ((rot_err <= rotation_tolerance) | (not orientation))
     # Rank starts: successes first, then by distance to the seed (or by error when no seed is given).

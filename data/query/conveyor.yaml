@@ -20,6 +20,8 @@ ik:                         # of the robot's TCP frame (data/robots/iiwa7_limits
   seed: 0
   joint_margin: 0.05       # rad inside the planning box: a pre-place at J6 = 2.094 (the URDF limit) met MuJoCo's
                            # joint-limit constraint, which saturated J6's 40 N m while the arm stood still
+  step_rule: descent       # descent | projected (sydebo.kinematics.inverse_kinematics; docs/dynamics.md: projected
+                           # solves more targets in fewer iterations, but changes the plans)
 lift:
   height: 0.25             # move-to-object lift +0.25 z in 1 s (notes §4.3)
   duration: 1.0

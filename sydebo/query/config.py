@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 from ..config import load, setting
 from ..datafiles import DATA_DIR, resolve
@@ -58,6 +58,7 @@ class IKConfig:
     max_iterations: int = setting("positive")
     seed: int = 0
     joint_margin: float = setting("non_negative", default=0.0)  # rad inside the planning joint box
+    step_rule: Literal["descent", "projected"] = "descent"  # inverse_kinematics' step rule (docs/dynamics.md)
 
 
 @dataclasses.dataclass(frozen=True)

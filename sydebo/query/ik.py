@@ -43,7 +43,8 @@ def solve_waypoints(query, drafts: list[Draft], pending: dict[int, list[Step]] |
         seeds = torch.stack([current[i] if step.q is None else step.q for i, step in members])
         result = inverse_kinematics(query.ik_robot, targets, frame=query.robot.tcp_frame, q_seed=seeds, n_seeds=ik.n_seeds,
                                     position_tolerance=ik.position_tolerance, rotation_tolerance=ik.rotation_tolerance,
-                                    max_iterations=ik.max_iterations, seed=ik.seed + level)
+                                    max_iterations=ik.max_iterations, seed=ik.seed + level,
+                                    step_rule=ik.step_rule)
         for j, (i, step) in enumerate(members):
             if bool(result.success[j]):
                 step.q = result.q[j]

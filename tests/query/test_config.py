@@ -24,6 +24,7 @@ def test_builtin_configs_load():
     (lambda d: d["timing"].update(dt="fast"), "timing.dt: expected a finite number"),
     (lambda d: d["table"].update(slot_reach_top=[0.8, 0.4]), "table.slot_reach_top: expected [low, high] with 0 <= low < high, got [0.8, 0.4]"),
     (lambda d: d["ik"].update(n_seeds=2.5), "ik.n_seeds: expected an integer"),
+    (lambda d: d["ik"].update(step_rule="newton"), "ik.step_rule: expected one of ['descent', 'projected'], got 'newton'"),
     (lambda d: d["timing"].update(velocity_margin=0.9), "timing.velocity_margin: expected >= 1, got 0.9"),
     (lambda d: d["clearance"].update(gripper_min=[0.0, 0.0]), "clearance.gripper_min/gripper_max: must be 3 values each"),
     (lambda d: d["transit"].update(rise=0.0), "transit.rise: expected > 0, got 0.0"),

@@ -3,10 +3,13 @@ pose and the residual; solutions keep off the joint limits."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+import torch
 
-from sydebo.query import BoxPlacement
+from sydebo.query import BoxPlacement, GeometricQuery
 
 from .helpers import POSITION_TOL, set_aside
 
@@ -34,6 +37,21 @@ def test_far_boxes_are_out_of_top_grasp_reach_but_side_grasps_work(clutter_query
     top_0, side_0, top_5, side_5 = clutter_query.expand(world, robot_state, actions)
     assert not top_0.feasible and not top_5.feasible and side_0.feasible and side_5.feasible
     assert top_0.failure.position_error > POSITION_TOL
+
+
+def test_the_step_rule_comes_from_the_config(clutter, clutter_query, robot):
+    """``ik.step_rule`` reaches the solver: the top approach to box_3 (first in the clutter) is solved
+    under both rules, to other joint values: from the same starts the rules end at other points of the
+    7-DOF arm's self-motion (joints 1 and 3 apart by up to 1.5 rad), which is why they give other plans."""
+    config = clutter_query.config
+    projected = GeometricQuery(clutter, robot, dataclasses.replace(
+        config, ik=dataclasses.replace(config.ik, step_rule="projected")))
+    assert config.ik.step_rule == "descent"
+    action = ["(move-to-object-top iiwa box_3 table_0)"]
+    children = [query.expand(*query.initial_state(), action)[0] for query in (clutter_query, projected)]
+    assert all(child.feasible for child in children)
+    goals = [torch.stack([seg.goal_q for seg in child.motion_segments]) for child in children]
+    assert (goals[0] - goals[1]).abs().amax(0)[[0, 2]].min().item() > 0.5
 
 
 def test_ik_keeps_off_the_joint_limits(clutter_run, clutter_query, robot):
