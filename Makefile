@@ -32,6 +32,11 @@ $(VENV)/.dev: $(VENV)/.runtime requirements-dev.txt
 	$(PIP) install --quiet -r requirements-dev.txt
 	touch $@
 
+# Cluster environment: the runtime plus Ray, the sweeps' cluster backend (docs/sweeps.md).
+$(VENV)/.cluster: $(VENV)/.runtime requirements-cluster.txt
+	$(PIP) install --quiet -r requirements-cluster.txt
+	touch $@
+
 # Headless Chromium renders replay.html in the viewer's test (Debian package; installing it needs
 # root, as CI has). Without it the browser tests skip and say so.
 browser:
@@ -51,7 +56,7 @@ lab: $(VENV)/.lab
 demo: $(VENV)/.runtime
 	$(PY) -m sydebo demo
 
-test: $(VENV)/.dev browser
+test: $(VENV)/.dev $(VENV)/.cluster browser
 	$(PY) -m pytest -q
 
 test-slow: $(VENV)/.dev

@@ -1,7 +1,7 @@
 """Run a planner sweep: ``python experiments/sweep.py CONFIG.yaml [--workers N] [--out DIR]``.
 
 Plans every point of the sweep config not complete yet in ``--workers`` processes (spawned, one torch
-thread each; or on a Ray / Dask cluster with ``--backend``), with a progress bar on stderr, one run folder
+thread each; or on a Ray cluster with ``--backend ray``), with a progress bar on stderr, one run folder
 per point under ``OUT/runs/``, and writes the table ``OUT/table.parquet`` / ``OUT/table.csv``. Interrupted
 and restarted, it skips the points already complete. See docs/sweeps.md and ``sydebo.sweep``.
 Exit status: 0 when every point is solved, 1 when some are not (their errors are in the table),
@@ -27,8 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("config", help="sweep config YAML (experiments/configs/)")
     parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
     parser.add_argument("--out", help="output folder (default: the config's 'out')")
-    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default), ray or dask")
-    parser.add_argument("--address", help="the Ray / Dask cluster's address (default: start a local one)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default) or a Ray cluster")
+    parser.add_argument("--address", help="the Ray cluster's address, e.g. HEAD_NODE:6379, or auto "
+                        "(default: start a local one of --workers CPUs)")
     parser.add_argument("--retry-failed", action="store_true", help="run the points recorded with status 'error' again")
     args = parser.parse_args(argv)
     try:

@@ -1,5 +1,5 @@
 """Parameter sweeps of the planner: YAML-configured grids of points, run in parallel processes (or on a
-Ray / Dask cluster), one run folder per point, resumable, collected into one pandas table.
+Ray cluster), one run folder per point, resumable, collected into one pandas table.
 
     SweepConfig.load("experiments/configs/scalability_smoke.yaml")
       -> points(): the union over the config's grids of the Cartesian product of their axes
@@ -26,7 +26,9 @@ import itertools
 import json
 import multiprocessing
 import os
+import secrets
 import shutil
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -42,7 +44,7 @@ from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_co
 GENERATORS = {"generated_clutter": generate_clutter_scene, "generated_conveyor": generate_conveyor_scene}
 BUILT_IN_SCENES = ("clutter", "conveyor")
 AXES = ("objects", "group_size", "decompose", "seed", "scene_seed")
-BACKENDS = ("local", "ray", "dask")
+BACKENDS = ("local", "ray")
 RESULT_FILE = "result.json"  # the completion marker: the point's table row, written atomically, last
 POINT_FILE = "point.json"
 PLAN_FILE = "plan.json"
@@ -334,6 +336,45 @@ def pending_points(config: SweepConfig, out: str | Path | None = None, retry_fai
     return pending
 
 
+RAY_AUTH_SETTINGS = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
+
+
+def _import_ray(local: bool):
+    """The ray module; ``local``: for a cluster on this machine, which then listens on the loopback interface
+    only (Ray's single-machine mode, read when ray is first imported)."""
+    if local and "ray" not in sys.modules:
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("backend 'ray' needs ray, which is not installed (pip install -r requirements-cluster.txt), "
+                         "or use the default local backend") from None
+    return ray
+
+
+@contextlib.contextmanager
+def local_ray_cluster(num_cpus: int) -> Iterator[str]:
+    """A Ray cluster of ``num_cpus`` CPUs on this machine, started with this process connected to it, for the
+    duration of the block (``--backend ray`` without ``--address``); yields its address, for drivers in
+    other processes (``--address``). It listens on the loopback interface only. Unless Ray's authentication
+    is configured (``RAY_AUTH_MODE``, ``RAY_AUTH_TOKEN`` or ``RAY_AUTH_TOKEN_PATH``), its token is a fresh one
+    in this process's environment while the block runs, inherited by the cluster and by the processes
+    started from here, and no file is written to ~/.ray."""
+    ray = _import_ray(local=True)
+    token = None if any(name in os.environ for name in RAY_AUTH_SETTINGS) else secrets.token_hex(32)
+    if token is not None:
+        os.environ["RAY_AUTH_TOKEN"] = token
+    try:
+        context = ray.init(num_cpus=num_cpus)
+        try:
+            yield context.address_info["address"]
+        finally:
+            ray.shutdown()
+    finally:
+        if token is not None:
+            os.environ.pop("RAY_AUTH_TOKEN", None)
+
+
 @contextlib.contextmanager
 def _submitter(backend: str, workers: int, address: str | None) -> Iterator[Callable[[Point, Path], concurrent.futures.Future]]:
     """``submit(point, run_dir) -> Future`` of `run_point` on the backend."""
@@ -341,33 +382,18 @@ def _submitter(backend: str, workers: int, address: str | None) -> Iterator[Call
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             yield lambda point, directory: pool.submit(run_point, point, str(directory))
-    elif backend == "dask":
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise SweepError("backend 'dask' needs dask.distributed, which is not installed "
-                             "(pip install 'dask[distributed]'), or use the default local backend") from None
-        client = Client(address) if address else Client(n_workers=workers, threads_per_worker=1)
-        try:
-            executor = client.get_executor()
-            yield lambda point, directory: executor.submit(run_point, point, str(directory))
-        finally:
-            client.close()
     elif backend == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise SweepError("backend 'ray' needs ray, which is not installed (pip install ray), "
-                             "or use the default local backend") from None
-        if address:
-            ray.init(address=address)
-        else:
-            ray.init(num_cpus=workers)
-        try:
-            remote = ray.remote(num_cpus=1)(run_point)
+        ray = _import_ray(local=address is None)
+        with contextlib.ExitStack() as stack:
+            if not ray.is_initialized():  # else the connection the caller opened, as it is
+                if address:
+                    ray.init(address=address)
+                    stack.callback(ray.shutdown)
+                else:
+                    stack.enter_context(local_ray_cluster(workers))
+            # one CPU per point; a point whose worker dies is recorded, not retried (as with local processes)
+            remote = ray.remote(num_cpus=1, max_retries=0)(run_point)
             yield lambda point, directory: remote.remote(point, str(directory)).future()
-        finally:
-            ray.shutdown()
     else:
         raise SweepError(f"unknown backend {backend!r}; known: {list(BACKENDS)}")
 
@@ -376,9 +402,10 @@ def run_sweep(config: SweepConfig, workers: int = 2, out: str | Path | None = No
               address: str | None = None, retry_failed: bool = False,
               progress: Callable[[dict[str, Any]], None] | None = None) -> pd.DataFrame:
     """Run every pending point (`pending_points`) on ``workers`` processes of ``backend`` (``local``:
-    spawned processes; ``ray`` / ``dask``: a cluster at ``address``, or a local one, if installed; the
-    output folder must then be shared with the cluster's workers), call ``progress(row)`` as each
-    finishes, then write and return the table (`collect`). ``out`` overrides the config's folder."""
+    spawned processes; ``ray``: the Ray cluster this process is connected to, else the one at ``address``,
+    else a local one of ``workers`` CPUs; the output folder must then be shared with the cluster's
+    workers), call ``progress(row)`` as each finishes, then write and return the table (`collect`).
+    ``out`` overrides the config's folder."""
     if not isinstance(workers, int) or workers < 1:
         raise SweepError(f"workers must be a positive integer, got {workers!r}")
     if backend not in BACKENDS:
@@ -422,4 +449,4 @@ def collect(config: SweepConfig, out: str | Path | None = None) -> pd.DataFrame:
 
 
 __all__ = ["AXES", "BACKENDS", "Grid", "GridSpec", "Point", "SweepConfig", "SweepError", "SweepSpec", "collect", "pending_points",
-           "read_result", "run_dir", "run_point", "run_sweep"]
+           "local_ray_cluster", "read_result", "run_dir", "run_point", "run_sweep"]

@@ -1,5 +1,6 @@
-"""Sweeps (sydebo.sweep, experiments/sweep.py): the smoke sweep's table against its run folders, resume
-after a kill, failing points recorded, clear config errors."""
+"""Sweeps (sydebo.sweep, experiments/sweep.py): the smoke sweep's table against its run folders, the same
+tables and plans (to the last bit) with 1 or 2 workers and on a local Ray cluster, resume after a kill
+(local processes and Ray), failing points recorded, clear config and backend errors."""
 
 import json
 import os
@@ -12,9 +13,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from plan_arrays import differences, plan_arrays
 from sydebo.records import load_plan
 from sydebo.errors import ConfigError
-from sydebo.sweep import RESULT_FILE, SweepConfig, SweepError, read_result, run_dir, run_sweep
+from sydebo.sweep import RESULT_FILE, SweepConfig, SweepError, local_ray_cluster, read_result, run_dir, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "experiments" / "configs"
@@ -26,6 +28,22 @@ VOLATILE = ["run_dir", "wall_time"]
 
 def _stable(table: pd.DataFrame) -> pd.DataFrame:
     return table.drop(columns=VOLATILE + [c for c in table if c.startswith("time_")])
+
+
+def assert_same_runs(config: SweepConfig, table: pd.DataFrame, out: Path, reference: pd.DataFrame, reference_out: Path):
+    """The same table (all but clocks and folders, floats to the last bit) and, point by point, the same plan
+    (every array of every segment, `plan_arrays`) in two output folders of one sweep."""
+    pd.testing.assert_frame_equal(_stable(table), _stable(reference), check_exact=True)
+    for point in config.points():
+        plans = [plan_arrays(load_plan(run_dir(config, point, folder))) for folder in (out, reference_out)]
+        assert differences(*plans) == [], point.name
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A local Ray cluster, ray.init(num_cpus=2), this process connected; its address for other drivers."""
+    with local_ray_cluster(2) as address:
+        yield address
 
 
 @pytest.fixture(scope="module")
@@ -74,10 +92,32 @@ def test_complete_sweep_is_skipped(smoke):
     pd.testing.assert_frame_equal(again, table)
 
 
-def test_resume_after_kill_gives_the_same_table(smoke, tmp_path):
+def test_worker_counts_give_the_same_tables_and_plans(smoke, tmp_path):
+    """One worker plans the three points in turn in one process, two in two: nothing carries over."""
+    config, out, table, _ = smoke
+    assert_same_runs(config, run_sweep(config, workers=1, out=tmp_path), tmp_path, table, out)
+
+
+def test_ray_sweep_gives_the_local_table(smoke, ray_cluster, tmp_path):
+    config, out, table, _ = smoke
+    import ray
+
+    rows = []
+    ray_table = run_sweep(config, workers=2, out=tmp_path, backend="ray", progress=rows.append)
+    assert len(rows) == 3 and ray.is_initialized()  # the open connection was used, and left open
+    assert_same_runs(config, ray_table, tmp_path, table, out)
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_resume_after_kill_gives_the_same_table(smoke, tmp_path, backend, request):
+    """Kill the script (SIGKILL to its process group) after its first complete point, run it again: the
+    complete points are skipped, the rest planned, the table is the uninterrupted one. Ray: the script
+    drives the module's cluster (``--address``); the cluster stops the dead driver's tasks."""
     config, _, table, _ = smoke
     out = tmp_path / "resumed"
     command = [sys.executable, str(SCRIPT), str(SMOKE), "--workers", "1", "--out", str(out)]
+    if backend == "ray":
+        command += ["--backend", "ray", "--address", request.getfixturevalue("ray_cluster")]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                start_new_session=True)
     try:
@@ -86,8 +126,15 @@ def test_resume_after_kill_gives_the_same_table(smoke, tmp_path):
             assert process.poll() is None and time.monotonic() < deadline, "the sweep ended before a point completed"
             time.sleep(0.05)
     finally:
-        os.killpg(process.pid, signal.SIGKILL)  # the script and its worker process (its own session)
+        os.killpg(process.pid, signal.SIGKILL)  # the script and its worker processes (its own session)
         process.wait()
+    if backend == "ray":
+        import ray
+
+        deadline = time.monotonic() + 30
+        while ray.available_resources().get("CPU", 0) < 2:  # the dead driver's running points are stopped
+            assert time.monotonic() < deadline, "the killed sweep's Ray tasks kept running"
+            time.sleep(0.05)
     done = {p.id: (run_dir(config, p, out) / RESULT_FILE).stat().st_mtime_ns
             for p in config.points() if read_result(run_dir(config, p, out))}
     assert 1 <= len(done) < 3
@@ -166,17 +213,14 @@ def test_fixed_scene_points_and_the_scalability_config():
     assert paper.scenario == "generated_conveyor" and not paper.planner.refine and paper.planner.dt == 0.05
 
 
-@pytest.mark.parametrize("backend", ["ray", "dask"])
-def test_missing_cluster_backend_is_a_clear_error(backend, tmp_path):
-    module = {"ray": "ray", "dask": "dask.distributed"}[backend]
-    try:
-        __import__(module)
-        pytest.skip(f"{module} is installed")
-    except ImportError:
-        pass
-    with pytest.raises(SweepError, match=f"backend '{backend}' needs .* not installed"):
-        run_sweep(SweepConfig.load(SMOKE), out=tmp_path, backend=backend)
-    with pytest.raises(SweepError, match="unknown backend 'slurm'"):
-        run_sweep(SweepConfig.load(SMOKE), out=tmp_path, backend="slurm")
+def test_backend_errors_are_clear(tmp_path, monkeypatch):
+    config = SweepConfig.load(SMOKE)
+    with pytest.raises(SweepError, match=r"unknown backend 'dask'; known: \['local', 'ray'\]"):
+        run_sweep(config, out=tmp_path, backend="dask")
     with pytest.raises(SweepError, match="workers must be a positive integer"):
-        run_sweep(SweepConfig.load(SMOKE), out=tmp_path, workers=0)
+        run_sweep(config, out=tmp_path, workers=0)
+    monkeypatch.setitem(sys.modules, "ray", None)  # as where ray is not installed: `import ray` fails
+    with pytest.raises(SweepError, match=r"backend 'ray' needs ray, which is not installed \(pip install -r "
+                                         r"requirements-cluster.txt\)"):
+        run_sweep(config, out=tmp_path, backend="ray")
+    assert not list(tmp_path.glob("runs/*"))  # nothing was started
