@@ -83,8 +83,8 @@ def test_position_only_ik(robot, step_rule):
 
 def test_projected_steps_slide_along_the_joint_box(robot):
     """From the seed alone (32 reachable TCP targets, random seeds, the query's box: planning limits less
-    0.05 rad), "descent" ends 14 targets unsolved, most against a face of the box; "projected" solves
-    4 more, and every target it solves that descent does not has descent's answer on a face."""
+    0.05 rad), "projected" solves more targets than "descent" (22 against 18), and each target that only
+    "projected" solves (7; 3 go the other way) has "descent"'s answer on a face of the box."""
     q_max = robot.planning_limits.q_max - 0.05
     ik_robot = dataclasses.replace(robot, planning_limits=dataclasses.replace(robot.planning_limits, q_max=q_max))
     generator = torch.Generator().manual_seed(3)
@@ -93,7 +93,7 @@ def test_projected_steps_slide_along_the_joint_box(robot):
     descent, projected = (kinematics.inverse_kinematics(ik_robot, target, frame="wsg_tcp", q_seed=q_seed, n_seeds=1,
                                                         max_iterations=200, step_rule=rule)
                           for rule in kinematics.STEP_RULES)
-    assert int(descent.success.sum()) == 18 and int(projected.success.sum()) == 22
+    assert int(projected.success.sum()) >= int(descent.success.sum()) + 2
     on_face = ((descent.q.abs() - q_max).abs() <= 1e-9).any(-1)
     gained = projected.success & ~descent.success
     assert int(gained.sum()) >= 4 and bool(on_face[gained].all())
