@@ -611,12 +611,15 @@ def search_chain(
     config: SearchConfig | None = None,
     prune: Pruning = Pruning(),
     clock: Callable[[], float] = time.perf_counter,
+    on_solution: Callable[[Task, Solution], None] | None = None,
 ) -> ChainResult:
     """Solve ``task`` subtask by subtask: decompose, search the first subtask, continue from each of
     its solutions (symbolic state, world payload, g and touched objects carried over), re-decompose
     (the authors' ``plan_iterative``). With ``n_solutions = K`` every subtask search asks for K
     solutions and the K cheapest combinations are kept (exact, at up to K^subtasks searches; a branch
-    whose prefix already costs more than the K-th complete plan is cut). Budgets apply per search."""
+    whose prefix already costs more than the K-th complete plan is cut). Budgets apply per search.
+    ``on_solution(subtask, solution)`` is called before the chain continues from a solution (with
+    ``n_solutions = 1``: the plan's subtasks as each is solved, in order)."""
     config = config or SearchConfig()
     graph = causal_graph(task)
     searches: list[tuple[Task, SearchResult]] = []
@@ -637,6 +640,8 @@ def search_chain(
         for solution in result.solutions:
             if len(plans) >= config.n_solutions and solution.cost >= plans[config.n_solutions - 1].cost:
                 break  # costs never decrease along a chain
+            if on_solution is not None:
+                on_solution(subtask, solution)
             plans += plans_from(solution.apply(state), solution.next_root(), done + ((subtask, solution),))
             plans = sorted(plans, key=lambda plan: plan.cost)[: config.n_solutions]
         return plans

@@ -28,6 +28,16 @@ from .config import CARRYING
 from .results import EdgeSolution, PushContact, SegmentSolution
 
 
+def solution_segments(solution, subtask: int, gripper_start: float, query: GeometricQuery) -> tuple[list[Segment], float]:
+    """A subtask's solution (`sydebo.search.Solution`) as the plan's segments, one per action (`action_segment`),
+    and the finger opening after it; ``gripper_start``: the opening when it begins."""
+    segments, gripper = [], gripper_start
+    for parent, node, edge in zip(solution.path[:-1], solution.path[1:], solution.payloads):
+        segments.append(action_segment(edge, parent.world[0], gripper, subtask, node.discrete_cost, query))
+        gripper = edge.segments[-1].segment.gripper_width
+    return segments, gripper
+
+
 def action_segment(edge: EdgeSolution, parent_world, gripper_start: float, subtask: int, discrete_cost: float,
                    query: GeometricQuery) -> Segment:
     """The optimised pieces of one action joined into one `Segment` (shared boundary knots once), with the

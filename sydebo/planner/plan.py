@@ -14,7 +14,7 @@ from ..scenes import Scene, scene_to_dict
 from ..search import Root, SearchResult, Solution, search_chain, search_subtask
 from ..symbolic import problem_from_scene
 from ..symbolic.errors import SymbolicError
-from .assembly import action_segment
+from .assembly import solution_segments
 from .config import PlannerConfig, resolve_to_modes
 from .pieces import Payloads, Stage2Blocks
 from .results import Plan, ProgressFn, Telemetry
@@ -32,7 +32,8 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     """Plan ``scene``'s task (`sydebo.planner`). Returns a `Plan`, or the ``n_solutions`` best `Plan`s (best
     first) when ``n_solutions > 1``. ``decompose=False`` searches the whole task at once (the scalability
     baseline). ``seed`` seeds the IK restarts (the only randomness). ``progress(kind, data)`` is called on
-    every search event (``search_start``, ``expand``, ``refine``).
+    every search event (``search_start``, ``expand``, ``refine``) and, when one plan is asked for, as each
+    subtask is solved (``subtask_solved``, with its segments: `ProgressFn`).
 
     A task that cannot be solved gives a `Plan` without segments whose ``status`` says why the search
     stopped and whose `explain()` names the failing subtask, its goals and the reasons (IK, TO status,
@@ -55,9 +56,10 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
         return _failed(common, metadata, "symbolic_error", report, [], {}, {"total": time.perf_counter() - started},
                        n_solutions)
 
-    telemetry = Telemetry(progress)
+    telemetry = Telemetry(progress, started=started)
     query = make_query(scene, robot, config, seed)
-    searches, candidates, status = _search(task, query, config, n_solutions, decompose, telemetry)
+    assembled = SubtaskSegments(query, telemetry)
+    searches, candidates, status = _search(task, query, config, n_solutions, decompose, telemetry, assembled)
     stats = dict(telemetry.counts)
     for key in SEARCH_STATS:
         stats[key] = sum(getattr(r.stats, key) for _, r in searches)
@@ -69,7 +71,7 @@ def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int =
     if not candidates:
         return _unsolved(searches, status, common, metadata, stats, timings, n_solutions)
     results = {id(t): r for t, r in searches}
-    plans = [_assemble(subtasks, solutions, cost, results, query, config, common, metadata, stats, timings)
+    plans = [_assemble(subtasks, solutions, cost, results, assembled, config, common, metadata, stats, timings)
              for subtasks, solutions, cost in candidates]
     return plans if n_solutions > 1 else plans[0]
 
@@ -84,7 +86,7 @@ def make_query(scene: Scene, robot: RobotModel, config: PlannerConfig, seed: int
 
 
 def _search(task, query: GeometricQuery, config: PlannerConfig, n_solutions: int, decompose: bool,
-            telemetry: Telemetry):
+            telemetry: Telemetry, assembled: "SubtaskSegments"):
     """The searches run ([(subtask, result)]), the candidate plans [(subtasks, solutions, cost)] and the
     overall status."""
     robot = query.robot
@@ -96,28 +98,58 @@ def _search(task, query: GeometricQuery, config: PlannerConfig, n_solutions: int
         refine = functools.partial(refine_path, stage2=stage2, telemetry=telemetry)
     search_config = dataclasses.replace(config.search, n_solutions=n_solutions)
     root = Root(query.initial_state())
+    # one plan asked for: each subtask's solution is final as soon as it is found, so it is reported then
+    solved = assembled.report if n_solutions == 1 and telemetry.progress is not None else None
     if decompose:
-        chain = search_chain(task, root, costs, refine, search_config)
+        chain = search_chain(task, root, costs, refine, search_config, on_solution=solved)
         return chain.searches, [(p.subtasks, p.solutions, p.cost) for p in chain.plans], str(chain.status)
     result = search_subtask(task, root, costs, refine, search_config)
+    if solved is not None and result.solutions:
+        solved(task, result.solutions[0])
     candidates = [((task,), (solution,), solution.cost) for solution in result.solutions]
     return [(task, result)], candidates, "solved" if result.solutions else str(result.status)
 
 
-def _assemble(subtasks, solutions, cost, results, query: GeometricQuery, config: PlannerConfig, common, metadata,
-              stats, timings) -> Plan:
+def _assemble(subtasks, solutions, cost, results, assembled: "SubtaskSegments", config: PlannerConfig, common,
+              metadata, stats, timings) -> Plan:
     """One candidate's solutions (one per subtask, in order) as a `Plan`: one segment per action."""
-    segments, gripper = [], query.config.gripper.open_width
+    segments, gripper = [], assembled.query.config.gripper.open_width
     for k, solution in enumerate(solutions):
-        for parent, node, edge in zip(solution.path[:-1], solution.path[1:], solution.payloads):
-            segments.append(action_segment(edge, parent.world[0], gripper, k, node.discrete_cost, query))
-            gripper = edge.segments[-1].segment.gripper_width
+        part, gripper = assembled.of(solution, k, gripper)
+        segments += part
     search_cost = sum(s.search_cost - s.path[0].g for s in solutions)
     entries = [_subtask_entry(t, results.get(id(t)), s) for t, s in zip(subtasks, solutions)]
     report = (f"solved: {len(segments)} actions in {len(subtasks)} subtask(s), total cost {cost:.6g}"
               f" ({'refined' if config.refine else 'stage 1 only'})")
     return Plan(segments=segments, metadata=metadata, timings=timings, status="solved", cost=cost,
                 search_cost=search_cost, subtasks=entries, stats=stats, report=report, **common)
+
+
+class SubtaskSegments:
+    """The segments of each subtask solution, assembled once (`solution_segments`) and shared: by the
+    ``subtask_solved`` reports, as each subtask is solved, and by the plans put together at the end, so
+    the plan holds the very segments that were reported."""
+
+    def __init__(self, query: GeometricQuery, telemetry: Telemetry):
+        self.query, self.telemetry = query, telemetry
+        self._assembled: dict[tuple[int, int, float], tuple[list, float]] = {}
+        self._reported_gripper = query.config.gripper.open_width
+        self._reported = 0
+
+    def of(self, solution: Solution, subtask: int, gripper_start: float) -> tuple[list, float]:
+        """The segments of ``solution`` as subtask ``subtask`` of a plan, and the finger opening after it."""
+        key = (id(solution), subtask, gripper_start)
+        if key not in self._assembled:
+            self._assembled[key] = solution_segments(solution, subtask, gripper_start, self.query)
+        return self._assembled[key]
+
+    def report(self, task, solution: Solution) -> None:
+        """`search_chain`'s ``on_solution`` when one plan is asked for (each subtask's solution is then
+        final): emits ``subtask_solved`` with the subtask's segments."""
+        segments, self._reported_gripper = self.of(solution, self._reported, self._reported_gripper)
+        self.telemetry.emit("subtask_solved", segments=segments, subtask=self._reported, actions=solution.actions,
+                            cost=solution.cost)
+        self._reported += 1
 
 
 def _subtask_entry(task, result: SearchResult | None, solution: Solution | None) -> dict[str, Any]:

@@ -20,7 +20,11 @@ from ..robot import RobotModel
 from ..trajectory import RunData
 
 ProgressFn = Callable[[str, dict], None]
-"""``progress(kind, data)``: a search event as it happens (``search_start``, ``expand``, ``refine``)."""
+"""``progress(kind, data)``: a search event as it happens (``search_start``, ``expand``, ``refine``,
+``subtask_solved``), its ``data`` with the event's ``time`` (s since `plan` started). When one plan is
+asked for, ``subtask_solved`` is emitted as each subtask of it is solved (the solution is then final)
+and carries that subtask's ``segments`` (`sydebo.trajectory.Segment`s, as the plan will hold them),
+which the plan's own ``search_events`` leave out."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,9 +90,11 @@ class EdgeSolution:
 @dataclasses.dataclass
 class Telemetry:
     """What one `plan` call counts, times and reports: optimiser ``counts``, ``times`` per phase (s),
-    the search ``events`` (kept for the record) and the caller's ``progress`` callback."""
+    the search ``events`` (kept for the record, each with its ``time`` since ``started``) and the
+    caller's ``progress`` callback."""
 
     progress: ProgressFn | None = None
+    started: float = dataclasses.field(default_factory=time.perf_counter)
     events: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     counts: dict[str, int] = dataclasses.field(default_factory=lambda: {
         "stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
@@ -97,10 +103,13 @@ class Telemetry:
                                                                           "stage2_admm": 0.0})
     searches: int = 0
 
-    def emit(self, kind: str, **data) -> None:
+    def emit(self, kind: str, segments: list | None = None, **data) -> None:
+        """Record an event and pass it to ``progress``; ``segments`` (a solved subtask's) go to ``progress``
+        only, so the recorded events stay JSON."""
+        data["time"] = time.perf_counter() - self.started
         self.events.append({"kind": kind, **data})
         if self.progress is not None:
-            self.progress(kind, data)
+            self.progress(kind, data if segments is None else {**data, "segments": segments})
 
     @contextlib.contextmanager
     def timed(self, phase: str) -> Iterator[None]:
