@@ -5,7 +5,8 @@ thread each; or on a Ray / Dask cluster with ``--backend``), with a progress bar
 per point under ``OUT/runs/``, and writes the table ``OUT/table.parquet`` / ``OUT/table.csv``. Interrupted
 and restarted, it skips the points already complete. See docs/sweeps.md and ``sydebo.sweep``.
 Exit status: 0 when every point is solved, 1 when some are not (their errors are in the table),
-2 for a bad config or arguments.
+2 for a bad config or arguments, 130 / 143 when interrupted by SIGINT (Ctrl-C) / SIGTERM: the workers
+stop at once, the points complete so far are kept, and the same command resumes.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
 from sydebo.errors import SydeboError  # noqa: E402
+from sydebo.records import Interrupted, stop_on_signals  # noqa: E402
 from sydebo.sweep import BACKENDS, SweepConfig, pending_points, run_sweep  # noqa: E402
 
 
@@ -31,6 +33,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--address", help="the Ray / Dask cluster's address (default: start a local one)")
     parser.add_argument("--retry-failed", action="store_true", help="run the points recorded with status 'error' again")
     args = parser.parse_args(argv)
+    try:
+        with stop_on_signals():
+            return sweep(args)
+    except Interrupted as stop:
+        print(f"sweep: {stop}; the points complete so far are kept: run the same command to resume", file=sys.stderr)
+        return stop.exit_status
+
+
+def sweep(args: argparse.Namespace) -> int:
+    """The sweep of the parsed arguments: its table on stdout, the exit status (module docstring)."""
     try:
         config = SweepConfig.load(args.config)
         total = len(config.points())

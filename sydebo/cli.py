@@ -3,7 +3,9 @@
 The demo runs the main job on the embedded default scene: the clutter scene planned end to end
 (``plan`` with ``experiments/configs/planner_quick.yaml``) and tracked on MuJoCo (``track``), in one run
 folder. ``plan`` runs the bilevel planner (`sydebo.planner`) on a scene and
-writes its run folder, ``plan.json`` and ``actions.txt`` (the action table). ``track`` executes a run
+writes its run folder, ``plan.json`` and ``actions.txt`` (the action table): the folder and its MCAP file
+are opened before planning, the search is streamed into them, and SIGINT or SIGTERM closes the run as
+interrupted (exit status 130 or 143). ``track`` executes a run
 folder's plan on MuJoCo (`sydebo.sim.track_run`) with and without feed-forward and adds the tracking
 tables to the folder. ``figures`` re-runs the figure notebooks (`sydebo.figures`) and writes their PNG
 and PDF files.
@@ -13,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import sys
 from pathlib import Path
 
@@ -27,11 +28,14 @@ DEMO_CONFIG = DATA_DIR.parent / "experiments" / "configs" / "planner_quick.yaml"
 
 
 def _run_folder(out: str | None, prefix: str) -> Path:
+    """``--out``, or a new folder name under ``runs/``: the prefix and the time (and a count if taken)."""
     if out is not None:
-        folder = Path(out)
-    else:
-        folder = DEFAULT_RUNS / f"{prefix}-{dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    folder.mkdir(parents=True, exist_ok=True)
+        return Path(out)
+    stem = DEFAULT_RUNS / f"{prefix}-{dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    folder, count = stem, 1
+    while folder.exists():
+        count += 1
+        folder = stem.with_name(f"{stem.name}-{count}")
     return folder
 
 
@@ -41,7 +45,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     folder = _run_folder(args.out, "demo")
     parser = build_parser()  # the plan and track commands with their own defaults
     status = cmd_plan(parser.parse_args(["plan", args.scene, "--config", args.config, "--seed", str(args.seed),
-                                         "--out", str(folder)]))
+                                         "--out", str(folder)] + (["--overwrite"] if args.overwrite else [])))
     if status != 0 or args.no_track:
         return status
     status = cmd_track(parser.parse_args(["track", str(folder)]))
@@ -50,51 +54,62 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    """Exit status 0: solved; 1: not solved (the report on stderr and in plan.json); 2: bad arguments, scene,
+    settings or run folder (before planning); 130 / 143: interrupted by SIGINT / SIGTERM."""
     from tqdm import tqdm
 
     from .errors import SydeboError
     from .planner import PlannerConfig, plan
-    from .records import save_plan
-    from .scenes import SceneError, load_scene
+    from .records import PLAN_FILE, Interrupted, RunWriter, save_plan
+    from .scenes import SceneError, load_scene, scene_to_dict
 
     try:
         scene = load_scene(args.scene)
         config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
+        writer = RunWriter(_run_folder(args.out, f"plan-{scene.name}"), overwrite=args.overwrite, scene=scene.name,
+                           scene_data=scene_to_dict(scene), config=config.to_dict(), seed=args.seed)
     except (OSError, SceneError, SydeboError) as error:
         print(f"plan: {error}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)  # the TO tensors are small: threads contend (docs/to.md)
-    folder = _run_folder(args.out, f"plan-{scene.name}")
-    with tqdm(desc=f"planning {scene.name}", unit=" expansions", file=sys.stderr, dynamic_ncols=True) as bar:
-        def progress(kind: str, data: dict) -> None:
-            if kind == "expand":
-                bar.update(1)
-                bar.set_postfix(depth=data["depth"], g=f"{data['g']:.4g}", refresh=False)
-            elif kind == "search_start":
-                bar.set_description(f"planning {scene.name}, search {data['search']}")
-            elif kind == "refine":
-                bar.write(f"refinement of {data['actions']} actions: "
-                          + ("accepted" if data["accepted"] else f"rejected ({data['reason']})"), file=sys.stderr)
+    try:
+        with writer, tqdm(desc=f"planning {scene.name}", unit=" expansions", file=sys.stderr,
+                          dynamic_ncols=True) as bar:
+            def progress(kind: str, data: dict) -> None:
+                writer.add_planner_event(kind, data)
+                if kind == "expand":
+                    bar.update(1)
+                    bar.set_postfix(depth=data["depth"], g=f"{data['g']:.4g}", refresh=False)
+                elif kind == "search_start":
+                    bar.set_description(f"planning {scene.name}, search {data['search']}")
+                elif kind == "refine":
+                    bar.write(f"refinement of {data['actions']} actions: "
+                              + ("accepted" if data["accepted"] else f"rejected ({data['reason']})"), file=sys.stderr)
 
-        result = plan(scene, n_solutions=args.solutions, decompose=not args.no_decompose, seed=args.seed,
-                      config=config, progress=progress)
-    plans = result if isinstance(result, list) else [result]
-    summaries = [p.summary() for p in plans]
-    (folder / "plan.json").write_text(json.dumps(summaries[0] if len(plans) == 1 else summaries, indent=2) + "\n")
+            result = plan(scene, n_solutions=args.solutions, decompose=not args.no_decompose, seed=args.seed,
+                          config=config, progress=progress)
+            plans = result if isinstance(result, list) else [result]
+            writer.finish_plan(plans[0])  # the best plan is the folder's; with K > 1 each is in solution_k/
+            tables = [p.action_table() for p in plans]
+            if len(plans) > 1:
+                for k, p in enumerate(plans):
+                    save_plan(p, writer.write_dir / f"solution_{k}")
+                tables = [f"solution {k} of {len(plans)}\n{table}" for k, table in enumerate(tables)]
+            if plans[0].solved:
+                (writer.write_dir / "actions.txt").write_text("\n\n".join(tables) + "\n")
+    except Interrupted as stop:
+        print(f"plan: {stop}; the run so far is in {writer.directory.resolve()} (incomplete)", file=sys.stderr)
+        return stop.exit_status
+    folder = writer.directory.resolve()
     if not plans[0].solved:
         print(f"plan: no plan for {scene.name}: {plans[0].explain()}", file=sys.stderr)
-        print(f"report written to {(folder / 'plan.json').resolve()}")
+        print(f"report written to {folder / PLAN_FILE}")
         return 1
-    tables = []
-    for k, p in enumerate(plans):
-        save_plan(p, folder if len(plans) == 1 else folder / f"solution_{k}", overwrite=True)
-        tables.append((f"solution {k} of {len(plans)}\n" if len(plans) > 1 else "") + p.action_table())
-    (folder / "actions.txt").write_text("\n\n".join(tables) + "\n")
     print("\n\n".join(tables))
     timings = plans[0].timings
     print(f"planned in {timings['total']:.1f} s (query {timings['query']:.1f} s, stage-1 DDP {timings['stage1_ddp']:.1f} s, "
           f"stage-2 ADMM {timings['stage2_admm']:.1f} s)")
-    print(f"output written to {folder.resolve()}")
+    print(f"output written to {folder}")
     return 0
 
 
@@ -170,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--config", default=str(DEMO_CONFIG), help="planner config YAML (default: planner_quick.yaml)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the IK restarts")
     demo.add_argument("--no-track", action="store_true", help="plan only, skip the MuJoCo tracking")
+    demo.add_argument("--overwrite", action="store_true", help="replace the run that --out holds")
     demo.set_defaults(handler=cmd_demo)
     planner = sub.add_parser("plan", help="plan a scene with the bilevel planner and write its run folder")
     planner.add_argument("scene", help="clutter, conveyor or a scene YAML file")
@@ -178,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--seed", type=int, default=0, help="seed of the IK restarts")
     planner.add_argument("--config", help="planner config YAML (sydebo.planner.PlannerConfig)")
     planner.add_argument("--out", help="run folder (default: runs/plan-SCENE-TIMESTAMP)")
+    planner.add_argument("--overwrite", action="store_true",
+                         help="replace the run that --out holds, as a whole (without it such a folder is refused)")
     planner.set_defaults(handler=cmd_plan)
     tracker = sub.add_parser("track", help="execute a run folder's plan on MuJoCo and add the tracking results to it")
     tracker.add_argument("run_dir", help="run folder written by `plan` (or sydebo.records.write_run)")
@@ -203,8 +221,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; SIGINT and SIGTERM stop it with one line on stderr and the shell's status (130, 143)."""
+    from .records import Interrupted, stop_on_signals
+
     args = build_parser().parse_args(argv)
-    return args.handler(args)
+    with stop_on_signals():
+        try:
+            return args.handler(args)
+        except Interrupted as stop:
+            print(f"{args.command}: {stop}", file=sys.stderr)
+            return stop.exit_status
 
 
 if __name__ == "__main__":

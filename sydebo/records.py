@@ -28,12 +28,20 @@ written as ``null``.
 `load_run(dir)` returns a `RunRecord`: a dict of pandas DataFrames (``actions``, ``joints``,
 ``gripper``, ``object_poses``, ``contact_forces``, ``residuals``, ``search_events``, ``timings``,
 ``summary`` and, when present, ``tracking`` and ``tracking_summary``) with ``.metadata``,
-``.complete`` and ``.problems``.
+``.complete``, ``.reason`` and ``.problems``.
 `load_rundata(dir)` rebuilds the `sydebo.trajectory.RunData`.
+
+A run is written as it happens: `RunWriter` opens the folder and the MCAP file before the work starts
+(an unusable folder fails at once), the planner's events and solved subtasks are streamed into it
+(`RunWriter.add_planner_event`), and `RunWriter.finish_plan` completes it. A folder that already holds
+a run is refused, or, with ``overwrite``, replaced as a whole when the new run closes. Under
+`stop_on_signals`, SIGINT and SIGTERM raise `Interrupted`, and the file is closed as an interrupted run.
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
 import datetime as _dt
 import importlib.metadata
@@ -41,8 +49,12 @@ import json
 import math
 import os
 import platform
+import secrets
+import shutil
+import signal
 import struct
 import subprocess
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -67,8 +79,11 @@ REPLAY_FILE = "replay.html"
 TRACKING_FILE = "tracking.parquet"
 TRACKING_CSV = "tracking.csv"
 TRACKING_JSON = "tracking.json"
+PLAN_FILE = "plan.json"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-REQUIRED_FILES = (MCAP_FILE, SUMMARY_FILE, REPLAY_FILE)
+REQUIRED_FILES = (MCAP_FILE, SUMMARY_FILE, REPLAY_FILE)  # of a complete run (replay.html: when it has segments)
+# What makes a folder hold a run (a `RunWriter` refuses it, or replaces it whole with overwrite=True).
+RUN_FILES = (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV, TRACKING_JSON, PLAN_FILE)
 PACKAGES = ("numpy", "torch", "scipy", "pyperplan", "mcap", "pandas", "pyarrow", "meshcat", "mujoco", "sydebo")
 
 JOINT_COLUMNS = tuple(f"q{i + 1}" for i in range(N_JOINTS))
@@ -82,6 +97,44 @@ class RunRecordError(SydeboError):
 
 class IncompleteRunWarning(UserWarning):
     """The run folder holds a run that did not finish (crashed or killed): only part of it is there."""
+
+
+class Interrupted(BaseException):
+    """A run stopped by a signal (SIGINT: Ctrl-C, or SIGTERM), raised where the program was by
+    `stop_on_signals`, so that every `RunWriter` it passes on the way out closes its file as an
+    interrupted run. Like `KeyboardInterrupt` it is not an `Exception`; ``exit_status`` is the shell's
+    128 + the signal number (130 for SIGINT, 143 for SIGTERM)."""
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(f"interrupted by {signal.Signals(self.signum).name}")
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum
+
+
+@contextlib.contextmanager
+def stop_on_signals(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
+    """Within the block, the first of ``signals`` raises `Interrupted` in the main thread; later ones are
+    ignored while the program unwinds (its run files are being closed). The previous handlers are back
+    after the block. Off the main thread (where Python cannot handle signals) it changes nothing."""
+    signals = tuple(signals)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        for number in signals:
+            signal.signal(number, signal.SIG_IGN)
+        raise Interrupted(signum)
+
+    previous = {number: signal.signal(number, interrupt) for number in signals}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -199,14 +252,15 @@ def package_versions() -> dict[str, str]:
 
 
 def git_revision(path: str | Path | None = None) -> dict[str, str]:
-    """The source tree's git revision and whether it has uncommitted changes (read-only git calls)."""
+    """The source tree's git revision and whether it has uncommitted changes (read-only git calls: the
+    status takes no lock on the index, so a run interrupted meanwhile cannot leave one behind)."""
     root = Path(path) if path is not None else Path(__file__).resolve().parent.parent
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
         if rev.returncode != 0:
             return {"revision": "unknown", "dirty": "unknown"}
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                                capture_output=True, text=True, timeout=10)
+        status = subprocess.run(["git", "--no-optional-locks", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=root, capture_output=True, text=True, timeout=10)
         dirty = "unknown" if status.returncode != 0 else str(bool(status.stdout.strip())).lower()
         return {"revision": rev.stdout.strip(), "dirty": dirty}
     except (OSError, subprocess.SubprocessError):
@@ -240,9 +294,17 @@ class RunWriter:
     ...     writer.add_segment(segment)
     ...     writer.finish()
 
-    Leaving the ``with`` block without `finish` (or on an exception) closes the MCAP file properly
-    but marks the run incomplete. A process that dies leaves a file without its summary section,
-    which `load_run` still reads.
+    The folder and the MCAP file are opened at once: a folder that cannot be written, a file in its
+    place and a folder that already holds a run (`RUN_FILES`) raise `RunRecordError` before any work
+    is done. With ``overwrite`` an existing run is replaced as a whole: the new run is written into a
+    hidden folder beside it (``write_dir``) that takes its place when the writer closes, so the folder
+    never mixes two runs and a killed process leaves the old run as it was. Files added to the run
+    while the writer is open go into ``write_dir``; ``directory`` is where the run stands once closed.
+
+    Leaving the ``with`` block without `finish` closes the MCAP file properly but marks the run
+    incomplete, with the reason (``interrupted`` for `Interrupted` and `KeyboardInterrupt`, ``error``
+    for an exception). A process that dies leaves a file without its summary section, which
+    `load_run` still reads.
     """
 
     def __init__(self, directory: str | Path, *, scene: str = "", scene_data: dict | None = None,
@@ -252,50 +314,61 @@ class RunWriter:
 
         self.directory = Path(directory)
         self.record_config = record_config
-        if self.directory.exists() and any(self.directory.iterdir()) and not overwrite:
-            raise RunRecordError(f"run folder {self.directory} is not empty (pass overwrite=True to replace it)")
-        self.directory.mkdir(parents=True, exist_ok=True)
-        for name in (MCAP_FILE, SUMMARY_FILE, SUMMARY_CSV, REPLAY_FILE, TRACKING_FILE, TRACKING_CSV, TRACKING_JSON):
-            (self.directory / name).unlink(missing_ok=True)
+        self.write_dir = _open_run_folder(self.directory, overwrite)
+        try:
+            self._file = open(self.write_dir / MCAP_FILE, "wb")
+        except OSError as error:
+            self._discard_write_dir()
+            raise RunRecordError(f"cannot write {self.directory / MCAP_FILE}: {error.strerror or error}") from None
         compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        self._file = open(self.directory / MCAP_FILE, "wb")
         self._writer = Writer(self._file, chunk_size=record_config.chunk_size,
                               compression=compression[record_config.compression])
-        self._writer.start(profile="", library=f"sydebo {_version('sydebo')} / mcap {_version('mcap')}")
-        self._channels = {}
-        for topic, (schema_name, schema) in TOPICS.items():
-            schema_id = self._writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
         self._start = time.time()
         self._start_monotonic = time.monotonic()
         self._last_flush = self._start_monotonic
         self._sequence = 0
+        self._events = 0
+        self._in_context = False
+        self._closed = False
+        self.complete = False
         self.segments: list[Segment] = []
         self.scene, self.scene_data, self.seed = scene, scene_data, seed
         self.config = dict(config or {})
-        self.metadata = dict(metadata or {})
-        self._closed = False
-        self.complete = False
+        self.metadata = dict(metadata or {})  # written when the run closes: it may grow while the run goes on
+        self._writer.start(profile="", library=f"sydebo {_version('sydebo')} / mcap {_version('mcap')}")
         started = _dt.datetime.fromtimestamp(self._start, _dt.timezone.utc).isoformat()
         self._writer.add_metadata("sydebo.run", {"format": FORMAT_NAME, "schema_version": str(SCHEMA_VERSION),
                                                  "started": started, "scene": str(scene),
                                                  "seed": "" if seed is None else str(int(seed))})
-        self._writer.add_metadata("config", {"json": _dumps(self.config).decode()})
-        if scene_data is not None:
-            self._writer.add_metadata("scene", {"json": _dumps(scene_data).decode()})
-        self._writer.add_metadata("versions", package_versions())
-        self._writer.add_metadata("git", git_revision())
-        self._writer.add_metadata("metadata", {"json": _dumps(self.metadata).decode()})
-        self.flush()
+        try:  # from here on the file is a run: an interrupt or an error closes it as one
+            self._channels = {}
+            for topic, (schema_name, schema) in TOPICS.items():
+                schema_id = self._writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
+                self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+            self._writer.add_metadata("config", {"json": _dumps(self.config).decode()})
+            if scene_data is not None:
+                self._writer.add_metadata("scene", {"json": _dumps(scene_data).decode()})
+            self._writer.add_metadata("versions", package_versions())
+            self._writer.add_metadata("git", git_revision())
+            self.flush()
+        except BaseException as error:
+            self.__exit__(type(error), error, None)
+            raise
 
     # -- context manager --------------------------------------------------------------------
     def __enter__(self) -> "RunWriter":
+        self._in_context = True
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if not self._closed:
-            error = "" if exc is None else f"{exc_type.__name__}: {exc}"
-            self._close(complete=False, error=error or "finish() was not called")
+            if exc is None:
+                self._close(complete=False, reason="not finished", error="finish() was not called")
+            elif isinstance(exc, (Interrupted, KeyboardInterrupt)):
+                self._close(complete=False, reason="interrupted", error=str(exc) or exc_type.__name__)
+            else:
+                self._close(complete=False, reason="error", error=f"{exc_type.__name__}: {exc}")
+        self._put_in_place()
 
     # -- streaming ------------------------------------------------------------------------
     def _wall(self) -> float:
@@ -361,11 +434,29 @@ class RunWriter:
                                             "residuals": values}, wall)
         self.flush() if flush else self._maybe_flush()
 
-    def add_event(self, kind: str, **data: Any) -> None:
-        """A search event (``expand``, ``goal``, ``prune``, ...) with JSON-serialisable fields."""
-        wall = self._wall()
+    def add_event(self, kind: str, *, wall_time: float | None = None, **data: Any) -> None:
+        """A search event (``expand``, ``goal``, ``prune``, ...) with JSON-serialisable fields, stamped
+        with the time since the run started: now, or ``wall_time`` for an event that happened earlier."""
+        wall = self._wall() if wall_time is None else float(wall_time)
         self._add("/search/events", {"wall_time": wall, "kind": str(kind), "data": data}, wall)
+        self._events += 1
         self._maybe_flush()
+
+    def add_events(self, events: Iterable[dict[str, Any]]) -> None:
+        """Events recorded earlier (`RunData.search_events`: ``kind`` and fields), each stamped with its own
+        ``time`` (s since the run started, as the planner records it) when it has one."""
+        for event in events:
+            event = dict(event)
+            self.add_event(event.pop("kind", "event"), wall_time=event.get("time"), **event)
+
+    def add_planner_event(self, kind: str, data: dict[str, Any]) -> None:
+        """The planner's ``progress(kind, data)`` callback (`sydebo.planner.plan`): every event goes on
+        ``/search/events`` as it happens; the ``segments`` of a solved subtask (``subtask_solved``) on the
+        ``/plan`` channels, so an interrupted run keeps the subtasks solved before it stopped."""
+        data = dict(data)
+        for segment in data.pop("segments", ()):
+            self.add_segment(segment)
+        self.add_event(kind, **data)
 
     def add_frame_transforms(self, t: float, poses: dict[str, np.ndarray]) -> None:
         """One ``/tf`` message (`foxglove.FrameTransforms`) at plan time ``t``: every frame's world pose
@@ -390,8 +481,9 @@ class RunWriter:
 
     # -- closing --------------------------------------------------------------------------
     def finish(self, replay_html: bool | None = None) -> Path:
-        """Write the ``/tf`` frames when the scene is known, mark the run complete, close the MCAP file
-        and write the summary tables (and the replay page). Returns the run folder."""
+        """Write the ``/tf`` frames when the scene is known, the summary tables and (when the run has
+        segments) the replay page, then mark the run complete and close the MCAP file. Returns the run
+        folder; outside a ``with`` block it is put in place here, else when the block ends."""
         if self._closed:
             raise RunRecordError("RunWriter already closed")
         scene = self._scene_object()
@@ -401,16 +493,36 @@ class RunWriter:
             times, links, boxes = playback.frames(run, scene)
             for f, t in enumerate(times.tolist()):
                 self.add_frame_transforms(t, {name: poses[f] for name, poses in (*links.items(), *boxes.items())})
-        self._close(complete=True)
-        summary = summary_table(self.segments)
-        _write_table(summary, self.directory / SUMMARY_FILE, self.directory / SUMMARY_CSV)
-        if replay_html if replay_html is not None else self.record_config.replay_html:
+        _write_table(summary_table(self.segments), self.write_dir / SUMMARY_FILE, self.write_dir / SUMMARY_CSV)
+        if self.segments and (replay_html if replay_html is not None else self.record_config.replay_html):
             if scene is None:
                 raise RunRecordError("cannot write replay.html: the run names no scene (pass scene= or scene_data=)")
             from . import viz  # the replay page is optional: writing the record alone needs no viewer
 
-            viz.write_replay_html(run, scene, self.directory / REPLAY_FILE)
+            viz.write_replay_html(run, scene, self.write_dir / REPLAY_FILE)
+        self._close(complete=True, reason="finished")
+        if not self._in_context:
+            self._put_in_place()
         return self.directory
+
+    def finish_plan(self, plan: Any) -> Path:
+        """Complete the run of a planner ``Plan`` (`sydebo.planner.plan`, streamed into this writer or
+        not): its segments not recorded yet, its timings, its status, costs, subtasks, statistics and
+        report (metadata ``"plan"``, which `load_plan` reads back) and ``plan.json`` (``Plan.summary()``),
+        then `finish`. The segments streamed while planning must be the plan's first ones (the planner
+        hands the same `Segment` objects to both); an unsolved plan keeps those of the subtasks solved
+        before the search failed."""
+        streamed = len(self.segments)
+        if plan.segments:
+            if streamed > len(plan.segments) or any(a is not b for a, b in zip(self.segments, plan.segments)):
+                raise RunRecordError(f"the {streamed} segment(s) streamed while planning are not the plan's first ones")
+            for segment in plan.segments[streamed:]:
+                self.add_segment(segment)
+        for phase, seconds in plan.timings.items():
+            self.add_timing(phase, seconds)
+        self.metadata.update({**plan.metadata, "plan": {name: getattr(plan, name) for name in _plan_fields()}})
+        (self.write_dir / PLAN_FILE).write_text(json.dumps(_jsonable(plan.summary()), indent=2, default=str) + "\n")
+        return self.finish()
 
     def _scene_object(self):
         """The run's `Scene` (from its data, else its name), or None when it names none."""
@@ -420,17 +532,64 @@ class RunWriter:
             return scene_from_dict(self.scene_data)
         return load_scene(self.scene) if self.scene else None
 
-    def _close(self, complete: bool, error: str = "") -> None:
+    def _close(self, complete: bool, reason: str, error: str = "") -> None:
         self._closed = True
         self.complete = complete
         finished = _dt.datetime.now(_dt.timezone.utc).isoformat()
-        self._writer.add_metadata("sydebo.run_end", {"complete": str(complete).lower(), "error": error,
-                                                     "finished": finished, "segments": str(len(self.segments))})
+        self._writer.add_metadata("metadata", {"json": _dumps(self.metadata).decode()})
+        self._writer.add_metadata("sydebo.run_end", {"complete": str(complete).lower(), "reason": reason,
+                                                     "error": error, "finished": finished,
+                                                     "segments": str(len(self.segments)),
+                                                     "search_events": str(self._events)})
         self._writer.finish()
         self._file.flush()
         if self.record_config.fsync:
             os.fsync(self._file.fileno())
         self._file.close()
+
+    def _put_in_place(self) -> None:
+        """A replaced run: the old folder moved aside, the new one moved in, the old one removed."""
+        if self.write_dir == self.directory:
+            return
+        old = _beside(self.directory, "old")
+        if self.directory.exists():
+            os.rename(self.directory, old)
+        os.rename(self.write_dir, self.directory)
+        self.write_dir = self.directory
+        shutil.rmtree(old, ignore_errors=True)
+
+    def _discard_write_dir(self) -> None:
+        if self.write_dir != self.directory:
+            shutil.rmtree(self.write_dir, ignore_errors=True)
+
+
+def _run_files(directory: Path) -> list[str]:
+    """The `RUN_FILES` a folder holds (none when it does not exist)."""
+    return [name for name in RUN_FILES if (directory / name).exists()] if directory.is_dir() else []
+
+
+def _open_run_folder(directory: Path, overwrite: bool) -> Path:
+    """The folder a new run is written into: ``directory`` itself (created if need be), or, when it holds
+    a run and ``overwrite`` is given, a new hidden folder beside it (`RunWriter`). `RunRecordError` for
+    a file in its place, a run without ``overwrite`` and a folder that cannot be created."""
+    if directory.exists() and not directory.is_dir():
+        raise RunRecordError(f"run folder {directory} is a file, not a folder")
+    held = _run_files(directory)
+    if held and not overwrite:
+        raise RunRecordError(f"run folder {directory} already holds a run ({', '.join(held)}); replace it with "
+                             "overwrite (the commands' --overwrite) or choose another folder")
+    target = _beside(directory, "new") if held else directory
+    try:
+        target.mkdir(parents=True, exist_ok=not held)
+    except OSError as error:
+        raise RunRecordError(f"cannot create run folder {directory}: {error.strerror or error}") from None
+    return target
+
+
+def _beside(directory: Path, role: str) -> Path:
+    """A new hidden name next to ``directory`` (same file system, so a rename moves it at once)."""
+    directory = directory.resolve()
+    return directory.with_name(f".{directory.name}.{role}-{secrets.token_hex(4)}")
 
 
 def _version(name: str) -> str:
@@ -446,14 +605,13 @@ def write_run(plan_or_rundata: Any, directory: str | Path, *, overwrite: bool = 
     run = as_rundata(plan_or_rundata)
     with RunWriter(directory, scene=run.scene, scene_data=run.scene_data, config=run.config, seed=run.seed,
                    metadata=run.metadata, overwrite=overwrite, record_config=record_config) as writer:
-        for event in run.search_events:
-            event = dict(event)
-            writer.add_event(event.pop("kind", "event"), **event)
+        writer.add_events(run.search_events)
         for phase, seconds in run.timings.items():
             writer.add_timing(phase, seconds)
         for segment in run.segments:
             writer.add_segment(segment)
-        return writer.finish(replay_html=replay_html)
+        writer.finish(replay_html=replay_html)
+    return writer.directory
 
 
 def summary_table(segments: list[Segment]) -> pd.DataFrame:
@@ -512,12 +670,16 @@ class RunRecord(dict):
     """`load_run`'s result: a dict of DataFrames with the run's metadata.
 
     ``metadata``: name -> dict of the MCAP metadata records (JSON values decoded: ``config``,
-    ``scene`` and ``metadata`` are dicts); ``complete``: whether the run finished; ``problems``: what
-    was wrong with an incomplete file (no summary section, truncated record, ...); ``path``.
+    ``scene`` and ``metadata`` are dicts); ``complete``: whether the run finished; ``reason``: how it
+    ended (``finished``, ``interrupted`` by a signal, ``error`` (an exception), ``not finished`` (closed
+    without `RunWriter.finish`), or ``cut off``: the file ends before it was closed, a process that
+    died); ``problems``: what is wrong with an incomplete file (no summary section, truncated record,
+    the error, ...); ``path``. `describe` says it in one line.
     """
 
     metadata: dict[str, Any]
     complete: bool
+    reason: str
     problems: list[str]
     path: Path
 
@@ -525,51 +687,83 @@ class RunRecord(dict):
     def config(self) -> dict:
         return self.metadata.get("config", {})
 
+    def describe(self) -> str:
+        """What the record holds, e.g. ``incomplete run (interrupted): 4 segment(s), 93 search event(s);
+        the run stopped early: interrupted by SIGINT``."""
+        held = f"{len(self['actions'])} segment(s), {len(self['search_events'])} search event(s)"
+        if self.complete:
+            return f"complete run: {held}"
+        return f"incomplete run ({self.reason}): {held}; {'; '.join(self.problems)}"
 
-def _read_mcap(path: Path) -> tuple[list[tuple[str, dict]], dict[str, dict], list[str], bool]:
-    """All messages (topic, decoded JSON) in file order, the metadata, problems and whether the file
-    has its footer. Tolerates a truncated file: reads up to the last whole record."""
+
+@dataclasses.dataclass
+class _McapContents:
+    """What `_read_mcap` found: the messages (topic, decoded JSON) of the topics asked for, in file order,
+    the number of messages per topic, the metadata records, the problems and whether the file has its
+    footer."""
+
+    messages: list[tuple[str, dict]]
+    counts: collections.Counter
+    metadata: dict[str, dict]
+    problems: list[str]
+    has_footer: bool
+
+
+def _read_mcap(path: Path, topics: Iterable[str] | None = None) -> _McapContents:
+    """A run file's records, decoding the messages of ``topics`` only (None: every topic). Tolerates a
+    truncated file: reads up to the last whole record. `RunRecordError` for a file that is not MCAP,
+    not a sydebo run or of another schema version."""
+    try:
+        contents = _scan_mcap(path, topics)
+    except RunRecordError:
+        raise
+    except Exception as error:
+        raise RunRecordError(f"{path} is not a readable MCAP file: {type(error).__name__}: {error}") from None
+    _check_format(path, contents.metadata)
+    return contents
+
+
+def _scan_mcap(path: Path, topics: Iterable[str] | None) -> _McapContents:
+    """`_read_mcap`'s pass over the file, record by record (the mcap package's stream reader)."""
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.records import Channel, Footer, Message, Metadata
     from mcap.stream_reader import StreamReader
 
-    messages, metadata, problems = [], {}, []
+    wanted = None if topics is None else set(topics)
+    contents = _McapContents([], collections.Counter(), {}, [], False)
     channels: dict[int, Channel] = {}
-    schemas: dict[int, Schema] = {}
-    has_footer = False
     with open(path, "rb") as stream:
         magic = stream.read(len(MCAP_MAGIC))
         if magic != MCAP_MAGIC:
             raise RunRecordError(f"{path} is not a readable MCAP file (it starts with {magic[:8]!r}, "
                                  f"not the MCAP magic {MCAP_MAGIC!r})")
         stream.seek(0)
-        reader = StreamReader(stream, skip_magic=False, emit_chunks=False)
-        records = reader.records
+        records = StreamReader(stream, skip_magic=False, emit_chunks=False).records
         while True:
             try:
                 record = next(records)
             except StopIteration:
                 break
             except (McapError, struct.error, EOFError) as error:
-                problems.append(f"file ends inside a record ({type(error).__name__}: {error}); "
-                                "read every whole record before it")
+                contents.problems.append(f"file ends inside a record ({type(error).__name__}: {error}); "
+                                         "read every whole record before it")
                 break
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
+            if isinstance(record, Channel):
                 channels[record.id] = record
             elif isinstance(record, Message):
                 channel = channels.get(record.channel_id)
                 if channel is None:
                     raise RunRecordError(f"{path}: message on unknown channel {record.channel_id}")
-                messages.append((channel.topic, json.loads(record.data)))
+                contents.counts[channel.topic] += 1
+                if wanted is None or channel.topic in wanted:
+                    contents.messages.append((channel.topic, json.loads(record.data)))
             elif isinstance(record, Metadata):
-                metadata[record.name] = dict(record.metadata)
+                contents.metadata[record.name] = dict(record.metadata)
             elif isinstance(record, Footer):
-                has_footer = True
-    if not has_footer:
-        problems.append("no MCAP footer (the writing process stopped before closing the file)")
-    return messages, metadata, problems, has_footer
+                contents.has_footer = True
+    if not contents.has_footer:
+        contents.problems.append("no MCAP footer (the writing process stopped before closing the file)")
+    return contents
 
 
 def _check_format(path: Path, metadata: dict[str, dict]) -> None:
@@ -582,13 +776,34 @@ def _check_format(path: Path, metadata: dict[str, dict]) -> None:
                              f"reads version {SCHEMA_VERSION} (re-run the plan or use a matching sydebo)")
 
 
+def _run_end(contents: _McapContents) -> tuple[bool, str, list[str]]:
+    """Whether the run completed, how it ended (`RunRecord.reason`) and the problems of the file."""
+    end = contents.metadata.get("sydebo.run_end")
+    problems = list(contents.problems)
+    if end is None:
+        problems.append("no 'sydebo.run_end' metadata: the run did not finish")
+    elif end.get("complete") != "true":
+        problems.append(f"the run stopped early: {end.get('error') or 'unknown reason'}")
+    if not contents.has_footer or end is None:
+        return False, "cut off", problems
+    if end.get("complete") == "true":
+        return True, "finished", problems
+    return False, end.get("reason") or "error", problems
+
+
+def _decoded_metadata(raw: dict[str, dict]) -> dict[str, Any]:
+    """The metadata records, the JSON ones (``{"json": ...}``) decoded."""
+    return {name: json.loads(values["json"]) if set(values) == {"json"} else values for name, values in raw.items()}
+
+
 def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
     """Read a run folder into a `RunRecord` (a dict of DataFrames; see the module docstring).
 
     Raises `RunRecordError` for a folder that does not exist, has no ``run.mcap``, is from another
     record schema version, or -- for a complete run and ``strict`` -- lacks ``summary.parquet`` or
-    ``replay.html``. An incomplete run (crashed, killed) is read as far as it goes, with
-    ``complete=False``, its ``problems`` listed and an `IncompleteRunWarning`.
+    (when it has segments) ``replay.html``. An incomplete run (interrupted, crashed, killed) is read as
+    far as it goes, with ``complete=False``, its ``reason`` and ``problems`` and an `IncompleteRunWarning`
+    that says what it holds (`RunRecord.describe`).
     """
     directory = Path(directory)
     if not directory.is_dir():
@@ -596,34 +811,17 @@ def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
     mcap_path = directory / MCAP_FILE
     if not mcap_path.is_file():
         raise RunRecordError(f"run folder {directory} has no {MCAP_FILE}: not a run folder, or the run never started")
-    try:
-        messages, raw_metadata, problems, has_footer = _read_mcap(mcap_path)
-    except RunRecordError:
-        raise
-    except Exception as error:
-        raise RunRecordError(f"{mcap_path} is not a readable MCAP file: {type(error).__name__}: {error}") from None
-    _check_format(mcap_path, raw_metadata)
-    end = raw_metadata.get("sydebo.run_end")
-    complete = bool(end) and end.get("complete") == "true" and has_footer
-    if end is None:
-        problems.append("no 'sydebo.run_end' metadata: the run did not finish")
-    elif end.get("complete") != "true":
-        problems.append(f"the run stopped early: {end.get('error') or 'unknown reason'}")
-
-    metadata: dict[str, Any] = {}
-    for name, values in raw_metadata.items():
-        if set(values) == {"json"}:
-            metadata[name] = json.loads(values["json"])
-        else:
-            metadata[name] = values
-
-    record = RunRecord(_frames(messages))
-    record.metadata, record.complete, record.problems, record.path = metadata, complete, problems, directory
+    contents = _read_mcap(mcap_path)
+    complete, reason, problems = _run_end(contents)
+    record = RunRecord(_frames(contents.messages))
+    record.metadata, record.path = _decoded_metadata(contents.metadata), directory
+    record.complete, record.reason, record.problems = complete, reason, problems
 
     summary_path = directory / SUMMARY_FILE
-    if complete:
-        missing = [name for name in REQUIRED_FILES if not (directory / name).is_file()]
-        if missing and strict:
+    if complete and strict:
+        required = [name for name in REQUIRED_FILES if name != REPLAY_FILE or len(record["actions"])]
+        missing = [name for name in required if not (directory / name).is_file()]
+        if missing:
             raise RunRecordError(f"run folder {directory} is missing {', '.join(missing)} "
                                  "(load_run(..., strict=False) reads the MCAP alone)")
     if summary_path.is_file():
@@ -634,7 +832,7 @@ def load_run(directory: str | Path, *, strict: bool = True) -> RunRecord:
         record["tracking"] = _read_table(directory / TRACKING_FILE)
         record["tracking_summary"] = _read_tracking_summary(directory / TRACKING_JSON)
     if not complete:
-        warnings.warn(f"run {directory} is incomplete: {'; '.join(problems)}", IncompleteRunWarning, stacklevel=2)
+        warnings.warn(f"run {directory}: {record.describe()}", IncompleteRunWarning, stacklevel=2)
     return record
 
 
@@ -777,22 +975,22 @@ def _plan_fields() -> tuple[str, ...]:
 
 def save_plan(plan: Any, directory: str | Path, *, overwrite: bool = False,
               record_config: RecordConfig = RecordConfig()) -> Path:
-    """Write a planner `Plan` as a run folder: its trajectories, and its status, costs, subtasks,
-    statistics and report in the metadata (``"plan"``), which `load_plan` reads back. An unsolved plan
-    has no trajectories to record: `RunRecordError` with its report."""
-    if not plan.segments:
-        raise RunRecordError(f"an unsolved plan has no trajectories to save ({plan.status}): {plan.report}")
-    fields = {name: getattr(plan, name) for name in _plan_fields()}
-    run = RunData(**{f.name: getattr(plan, f.name) for f in dataclasses.fields(RunData)})
-    run.metadata = {**plan.metadata, "plan": fields}
-    return write_run(run, directory, overwrite=overwrite, record_config=record_config)
+    """Write a planner `Plan` as a run folder: its trajectories, its search events, and its status,
+    costs, subtasks, statistics and report in the metadata (``"plan"``), which `load_plan` reads back,
+    and ``plan.json`` (`RunWriter.finish_plan`). An unsolved plan is recorded without trajectories."""
+    with RunWriter(directory, scene=plan.scene, scene_data=plan.scene_data, config=plan.config, seed=plan.seed,
+                   overwrite=overwrite, record_config=record_config) as writer:
+        writer.add_events(plan.search_events)
+        writer.finish_plan(plan)
+    return writer.directory
 
 
 def load_plan(directory: str | Path) -> Any:
-    """The `sydebo.planner.Plan` of a run folder written by `save_plan`."""
+    """The `sydebo.planner.Plan` of a run folder written by `save_plan` or `RunWriter.finish_plan`
+    (an incomplete run has no plan: `RunRecordError`; `load_rundata` reads its segments)."""
     from .planner import Plan
 
-    run = load_rundata(directory)
+    run = load_rundata(directory, require_complete=True)
     metadata = dict(run.metadata)
     fields = metadata.pop("plan", None)
     if fields is None:
@@ -803,4 +1001,5 @@ def load_plan(directory: str | Path) -> Any:
                              for k, v in segment.residuals.items()}
     base = {f.name: getattr(run, f.name) for f in dataclasses.fields(RunData)}
     return Plan(**{**base, "metadata": metadata}, **fields)
+
 

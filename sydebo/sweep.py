@@ -7,13 +7,15 @@ Ray / Dask cluster), one run folder per point, resumable, collected into one pan
          its parameters, the resolved planner settings and, for a scene file, the file's content)
       -> run_sweep(config, workers=2): every point not complete yet is planned by `run_point` in a
          worker process (spawn, one torch thread) into ``OUT/runs/<name>/`` (``point.json``, the plan's
-         run folder via `sydebo.records.save_plan`, ``plan.json``, ``error.txt`` on an exception) and
-         marked complete by ``result.json`` (its table row), written atomically and last
+         run folder streamed by a `sydebo.records.RunWriter` with its ``plan.json``, ``error.txt`` on an
+         exception) and marked complete by ``result.json`` (its table row), written atomically and last
       -> collect(config): ``OUT/table.parquet`` and ``OUT/table.csv``, one row per point, in point order
 
 A point that raises, or whose plan is not solved, is complete with its status and error recorded; it
 never stops the sweep. A point interrupted mid-run has no ``result.json``: the next run of the sweep
-clears its folder and plans it again, and skips every complete one. See docs/sweeps.md.
+clears its folder and plans it again, and skips every complete one. An interrupt of the sweep itself
+(`sydebo.records.Interrupted`, from SIGINT or SIGTERM under `sydebo.records.stop_on_signals`) stops the
+local workers at once: each closes its point's run file as interrupted. See docs/sweeps.md.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -45,8 +49,8 @@ AXES = ("objects", "group_size", "decompose", "seed", "scene_seed")
 BACKENDS = ("local", "ray", "dask")
 RESULT_FILE = "result.json"  # the completion marker: the point's table row, written atomically, last
 POINT_FILE = "point.json"
-PLAN_FILE = "plan.json"
 ERROR_FILE = "error.txt"
+STOP_GRACE = 1.0  # s an interrupted worker has to close its run file after SIGTERM, before SIGKILL
 TABLE_FILE, TABLE_CSV = "table.parquet", "table.csv"
 # The table's statistics and timing columns (sydebo.planner `Plan.stats`, `Plan.timings`).
 STAT_KEYS = ("nodes_expanded", "nodes_generated", "edges_pruned", "to_calls", "stage1_ddp_calls", "stage1_problems",
@@ -276,12 +280,15 @@ def _empty_row(point: Point, run_dir: Path) -> dict[str, Any]:
 
 def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     """Plan one point into ``run_dir`` (cleared first) and return its table row, also written, last and
-    atomically, as ``run_dir/result.json``. Exceptions are recorded (``status`` "error", the message in
-    ``error``, the traceback in ``error.txt``), not raised. Sets torch to one thread (the worker's)."""
+    atomically, as ``run_dir/result.json``. The run file is opened before planning and the search
+    streamed into it (`sydebo.records.RunWriter`). Exceptions are recorded (``status`` "error", the
+    message in ``error``, the traceback in ``error.txt``), not raised; `sydebo.records.Interrupted`
+    passes through, the point left without ``result.json``. Sets torch to one thread (the worker's)."""
     import torch
 
     from sydebo.planner import plan
-    from sydebo.records import save_plan
+    from sydebo.records import RunWriter
+    from sydebo.scenes import scene_to_dict
 
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
@@ -292,11 +299,12 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     row = _empty_row(point, run_dir)
     started = time.perf_counter()
     try:
-        result = plan(point.scene(), decompose=point.decompose, seed=point.seed,
-                      config=PlannerConfig.from_dict(point.planner))
-        if result.segments:
-            save_plan(result, run_dir, overwrite=True)
-        (run_dir / PLAN_FILE).write_text(json.dumps(result.summary(), indent=2, default=str) + "\n")
+        scene, config = point.scene(), PlannerConfig.from_dict(point.planner)
+        with RunWriter(run_dir, scene=scene.name, scene_data=scene_to_dict(scene), config=config.to_dict(),
+                       seed=point.seed) as writer:
+            result = plan(scene, decompose=point.decompose, seed=point.seed, config=config,
+                          progress=writer.add_planner_event)
+            writer.finish_plan(result)
         row.update(status=result.status, solved=result.solved, error="" if result.solved else result.explain(),
                    n_actions=len(result.actions), n_subtasks=len(result.subtasks), total_cost=result.total_cost,
                    search_cost=result.search_cost)
@@ -308,6 +316,18 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     row["wall_time"] = time.perf_counter() - started
     _write_json_atomic(run_dir / RESULT_FILE, row)
     return row
+
+
+def _run_point_in_worker(point: Point, run_dir: str) -> dict[str, Any]:
+    """`run_point` in a local worker process: SIGTERM (the sweep stopping it) closes the point's run file
+    as interrupted and ends the process."""
+    from sydebo.records import Interrupted, stop_on_signals
+
+    try:
+        with stop_on_signals((signal.SIGTERM,)):
+            return run_point(point, run_dir)
+    except Interrupted as stop:
+        os._exit(stop.exit_status)  # leave the pool's loop: it would take the next point
 
 
 # ------------------------------------------------------------------------------------------------
@@ -338,9 +358,8 @@ def pending_points(config: SweepConfig, out: str | Path | None = None, retry_fai
 def _submitter(backend: str, workers: int, address: str | None) -> Iterator[Callable[[Point, Path], concurrent.futures.Future]]:
     """``submit(point, run_dir) -> Future`` of `run_point` on the backend."""
     if backend == "local":
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            yield lambda point, directory: pool.submit(run_point, point, str(directory))
+        with _local_pool(workers) as submit:
+            yield submit
     elif backend == "dask":
         try:
             from dask.distributed import Client
@@ -370,6 +389,55 @@ def _submitter(backend: str, workers: int, address: str | None) -> Iterator[Call
             ray.shutdown()
     else:
         raise SweepError(f"unknown backend {backend!r}; known: {list(BACKENDS)}")
+
+
+@contextlib.contextmanager
+def _local_pool(workers: int) -> Iterator[Callable[[Point, Path], concurrent.futures.Future]]:
+    """``submit(point, run_dir)`` on ``workers`` spawned processes. The workers ignore SIGINT (a Ctrl-C
+    reaches the whole process group): the sweep stops them. Leaving the block by an exception (an
+    interrupt) cancels the points not started and stops the workers at once: SIGTERM, which closes each
+    point's run file as interrupted, then SIGKILL for any still alive after `STOP_GRACE` s."""
+    context = multiprocessing.get_context("spawn")
+    before = set(multiprocessing.active_children())
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context)
+
+    def submit(point: Point, directory: Path) -> concurrent.futures.Future:
+        with _sigint_ignored():  # a worker started by this submission inherits the ignored SIGINT
+            return pool.submit(_run_point_in_worker, point, str(directory))
+
+    try:
+        yield submit
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_processes(set(multiprocessing.active_children()) - before)
+        raise
+    pool.shutdown()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored within the block (in the main thread; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _stop_processes(processes) -> None:
+    """SIGTERM to each process, then SIGKILL to those still alive `STOP_GRACE` s later."""
+    for process in processes:
+        process.terminate()
+    deadline = time.monotonic() + STOP_GRACE
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+            process.join()
 
 
 def run_sweep(config: SweepConfig, workers: int = 2, out: str | Path | None = None, backend: str = "local",

@@ -15,7 +15,8 @@ import pandas as pd
 import pytest
 
 from sydebo import records
-from sydebo.records import IncompleteRunWarning, load_plan, save_plan, RecordConfig, RunRecordError, RunWriter, load_run, load_rundata, write_run
+from sydebo.records import (IncompleteRunWarning, Interrupted, RecordConfig, RunRecordError, RunWriter, load_plan,
+                            load_run, load_rundata, save_plan, write_run)
 from sydebo.trajectory import RunData, Segment
 
 REPO = Path(__file__).resolve().parent.parent
@@ -251,7 +252,7 @@ def test_killed_run_reads_back_incomplete(tmp_path):
     assert child.returncode == -signal.SIGKILL
     with pytest.warns(IncompleteRunWarning, match="incomplete"):
         record = load_run(directory)
-    assert not record.complete
+    assert not record.complete and record.reason == "cut off"
     assert any("footer" in p for p in record.problems) and any("did not finish" in p for p in record.problems)
     assert record["actions"]["segment"].tolist() == [0, 1]
     assert len(record["search_events"]) > 10  # events flushed while it ran
@@ -283,7 +284,7 @@ def test_exception_inside_writer_marks_run_incomplete(tmp_path, run_data):
             raise RuntimeError("solver blew up")
     with pytest.warns(IncompleteRunWarning, match="solver blew up"):
         record = load_run(directory)
-    assert not record.complete and len(record["actions"]) == 1
+    assert not record.complete and record.reason == "error" and len(record["actions"]) == 1
     assert record.metadata["sydebo.run_end"]["error"] == "RuntimeError: solver blew up"
     with pytest.raises(RunRecordError, match="closed"):
         writer.add_event("late")
@@ -307,8 +308,66 @@ def test_bad_folders_give_clear_errors(tmp_path, run_dir, run_data):
     (tmp_path / "garbage" / "run.mcap").write_bytes(b"this is not an mcap file at all")
     with pytest.raises(RunRecordError, match="not a readable MCAP"):
         load_run(tmp_path / "garbage")
-    with pytest.raises(RunRecordError, match="not empty"):
+    with pytest.raises(RunRecordError, match=r"already holds a run \(run.mcap, summary.parquet, summary.csv\); "
+                                             "replace it with overwrite"):
         RunWriter(run_dir)
+
+
+@pytest.mark.parametrize("where", ["a file", "below a file", "/proc"])
+def test_unusable_folders_fail_when_the_writer_opens(tmp_path, where):
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder")
+    folder = {"a file": taken, "below a file": taken / "run", "/proc": Path("/proc/sydebo-run")}[where]
+    message = {"a file": "is a file, not a folder", "below a file": "cannot create run folder .*: Not a directory",
+               "/proc": "cannot create run folder /proc/sydebo-run: No such file or directory"}[where]
+    with pytest.raises(RunRecordError, match=message):
+        RunWriter(folder)
+    assert taken.read_text() == "not a folder" and sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
+
+
+def test_interrupted_run_says_what_it_holds(tmp_path, run_data):
+    directory = tmp_path / "interrupted"
+    with pytest.raises(Interrupted):
+        with RunWriter(directory, scene="clutter", record_config=NO_HTML) as writer:
+            writer.add_segment(run_data.segments[0])
+            for i in range(5):
+                writer.add_event("expand", node=i)
+            raise Interrupted(signal.SIGTERM)
+    with pytest.warns(IncompleteRunWarning, match=r"incomplete run \(interrupted\): 1 segment\(s\), 5 search event\(s\); "
+                                                  "the run stopped early: interrupted by SIGTERM"):
+        record = load_run(directory)
+    assert not record.complete and record.reason == "interrupted"
+    assert record.metadata["sydebo.run_end"]["search_events"] == "5"
+    assert Interrupted(signal.SIGINT).exit_status == 130 and Interrupted(signal.SIGTERM).exit_status == 143
+
+
+def test_overwrite_replaces_the_whole_run(tmp_path, run_data):
+    """The new run is written beside the old one and takes its place whole when it closes, also when it is
+    interrupted: no file of the old run is left."""
+    directory = tmp_path / "run"
+    write_run(run_data, directory, record_config=NO_HTML)
+    (directory / "tracking.json").write_text("{}")  # files of the old run the new one does not write
+    (directory / "notes.txt").write_text("old")
+    old_files = sorted(p.name for p in directory.iterdir())
+    with RunWriter(directory, scene="clutter", overwrite=True, record_config=NO_HTML) as writer:
+        assert writer.write_dir.parent == directory.resolve().parent and writer.write_dir.name.startswith(".run.new-")
+        writer.add_segment(run_data.segments[0])
+        assert sorted(p.name for p in directory.iterdir()) == old_files  # the old run, untouched meanwhile
+        writer.finish()
+        (writer.write_dir / "actions.txt").write_text("new")  # files added before the block ends move with it
+    assert sorted(p.name for p in directory.iterdir()) == ["actions.txt", "run.mcap", "summary.csv", "summary.parquet"]
+    assert len(load_run(directory, strict=False)["actions"]) == 1 and [p.name for p in tmp_path.iterdir()] == ["run"]
+    with pytest.raises(Interrupted):
+        with RunWriter(directory, scene="clutter", overwrite=True, record_config=NO_HTML) as writer:
+            raise Interrupted(signal.SIGINT)
+    assert sorted(p.name for p in directory.iterdir()) == ["run.mcap"]
+    with pytest.warns(IncompleteRunWarning, match="interrupted by SIGINT"):
+        assert load_run(directory).reason == "interrupted"
+    # a folder without a run is written into, its other files left alone
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "point.json").write_text("{}")
+    write_run(run_data, tmp_path / "mine", record_config=NO_HTML)
+    assert (tmp_path / "mine" / "point.json").read_text() == "{}" and load_run(tmp_path / "mine", strict=False).complete
 
 
 def test_foreign_mcap_and_other_schema_version(tmp_path, run_data, monkeypatch):
@@ -354,14 +413,112 @@ def test_complete_run_folder_with_replay_page(tmp_path, run_data):
 
 
 def test_plan_round_trip(two_box_plan, tmp_path):
-    """`save_plan` writes a plan's run folder, `load_plan` reads back an equal plan."""
+    """`save_plan` writes a plan's run folder, `load_plan` reads back an equal plan; the search events are
+    stamped with the times they happened."""
     refined = two_box_plan
     folder = save_plan(refined, tmp_path / "run")
-    for name in ("run.mcap", "summary.parquet", "replay.html"):
+    for name in ("run.mcap", "summary.parquet", "replay.html", "plan.json"):
         assert (folder / name).is_file()
+    events = load_run(folder)["search_events"]
+    assert events["wall_time"].tolist() == [e["time"] for e in refined.search_events]
+    assert events["wall_time"].is_monotonic_increasing and events["wall_time"].iloc[-1] > events["wall_time"].iloc[0]
+    assert json.loads((folder / "plan.json").read_text())["actions"] == refined.actions
     loaded = load_plan(folder)
     assert loaded.actions == refined.actions and loaded.status == "solved"
     assert loaded.total_cost == refined.total_cost and loaded.search_cost == refined.search_cost
     assert loaded.stats == refined.stats and loaded.subtasks == refined.subtasks
     assert all(a.equals(b) for a, b in zip(loaded.segments, refined.segments))
     assert loaded.metadata["to_modes"] == refined.metadata["to_modes"]
+
+
+# ------------------------------------------------------------------------------------------------
+# a plan streamed while it is planned
+# ------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_subtasks():
+    """Two decoupled boxes (two causal-graph subtasks), stage 1 only: about 5 s to plan on 2 cores."""
+    import dataclasses
+
+    from sydebo.planner import PlannerConfig
+    from sydebo.scenes import generate_clutter_scene
+
+    config = PlannerConfig.load(REPO / "experiments" / "configs" / "planner_quick.yaml")
+    return generate_clutter_scene(2, seed=0, group_size=1), dataclasses.replace(config, refine=False)
+
+
+def _plan_into(writer, scene, config, stop_after: str | None = None):
+    """Plan ``scene`` streaming into ``writer``; ``stop_after``: an event kind after which the run is
+    interrupted (as a signal would, `Interrupted` raised where the planner is)."""
+    import torch
+
+    from sydebo.planner import plan
+
+    def progress(kind, data):
+        writer.add_planner_event(kind, data)
+        if kind == stop_after:
+            raise Interrupted(signal.SIGINT)
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return plan(scene, config=config, progress=progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _writer_for(directory, scene, config):
+    from sydebo.scenes import scene_to_dict
+
+    return RunWriter(directory, scene=scene.name, scene_data=scene_to_dict(scene), config=config.to_dict(), seed=0)
+
+
+def test_a_plan_is_streamed_as_it_is_planned(two_subtasks, tmp_path):
+    """Search events are written as they happen and each subtask's segments as soon as it is solved
+    (before the next subtask's search starts); the finished record is the plan."""
+    from mcap.reader import make_reader
+
+    scene, config = two_subtasks
+    with _writer_for(tmp_path / "run", scene, config) as writer:
+        result = _plan_into(writer, scene, config)
+        assert len(writer.segments) == len(result.segments) == 8  # all streamed before the plan returned
+        writer.finish_plan(result)
+    loaded = load_plan(tmp_path / "run")
+    assert loaded.status == "solved" and all(a.equals(b) for a, b in zip(loaded.segments, result.segments, strict=True))
+    with open(tmp_path / "run" / "run.mcap", "rb") as stream:
+        messages = [(channel.topic, message.publish_time, json.loads(message.data))
+                    for _, channel, message in make_reader(stream).iter_messages(log_time_order=False)]
+    events = [(time, m) for topic, time, m in messages if topic == "/search/events"]
+    starts = [time for time, m in events if m["kind"] == "search_start"]
+    first_subtask = [time for topic, time, m in messages if topic == "/plan/actions" and m["segment"] < 4]
+    assert len(starts) == 2 and max(first_subtask) < starts[1]  # subtask 1 recorded before subtask 2 was searched
+    solved = [m["data"] for _, m in events if m["kind"] == "subtask_solved"]
+    assert [(s["subtask"], len(s["actions"])) for s in solved] == [(0, 4), (1, 4)]
+    walls = [m["wall_time"] for _, m in events]
+    assert walls == sorted(walls) and walls[-1] - walls[0] > 1.0  # each stamped when it happened
+
+
+def test_an_interrupted_plan_keeps_its_solved_subtasks(two_subtasks, tmp_path):
+    scene, config = two_subtasks
+    with pytest.raises(Interrupted):
+        with _writer_for(tmp_path / "run", scene, config) as writer:
+            _plan_into(writer, scene, config, stop_after="subtask_solved")
+    with pytest.warns(IncompleteRunWarning, match=r"\(interrupted\): 4 segment\(s\)"):
+        record = load_run(tmp_path / "run")
+    assert record.reason == "interrupted" and record["search_events"]["kind"].tolist()[-1] == "subtask_solved"
+    assert len(load_rundata(tmp_path / "run").segments) == 4
+    with pytest.raises(RunRecordError, match="is incomplete .*interrupted by SIGINT"):
+        load_plan(tmp_path / "run")
+
+
+def test_an_unsolved_plan_is_recorded_with_its_report(tmp_path, run_data):
+    from sydebo.planner import Plan, PlannerConfig
+
+    unsolved = Plan(segments=[], scene="clutter", config=PlannerConfig().to_dict(), status="node_budget",
+                    report="node budget spent", search_events=[{"kind": "expand", "time": 0.5, "depth": 0}])
+    folder = save_plan(unsolved, tmp_path / "unsolved")
+    assert sorted(p.name for p in folder.iterdir()) == ["plan.json", "run.mcap", "summary.csv", "summary.parquet"]
+    record = load_run(folder)  # complete: strict needs no replay page for a run without segments
+    assert record.complete and len(record["search_events"]) == 1
+    back = load_plan(folder)
+    assert (back.status, back.report, back.segments) == ("node_budget", "node budget spent", [])
+

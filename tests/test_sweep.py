@@ -7,12 +7,13 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
-from sydebo.records import load_plan
+from sydebo.records import IncompleteRunWarning, load_plan, load_run
 from sydebo.errors import ConfigError
 from sydebo.sweep import RESULT_FILE, SweepConfig, SweepError, read_result, run_dir, run_sweep
 
@@ -99,6 +100,72 @@ def test_resume_after_kill_gives_the_same_table(smoke, tmp_path):
     pd.testing.assert_frame_equal(_stable(pd.read_parquet(out / "table.parquet")), _stable(table))
 
 
+def _alive(process) -> bool:
+    import psutil
+
+    try:
+        return process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _pool_workers(pid: int) -> list:
+    """The live worker processes (multiprocessing spawn children) of process ``pid``."""
+    import psutil
+
+    workers = []
+    for child in psutil.Process(pid).children():
+        try:
+            if "spawn_main" in " ".join(child.cmdline()):
+                workers.append(child)
+        except psutil.Error:  # ended meanwhile
+            pass
+    return workers
+
+
+def test_interrupted_sweep_stops_its_workers_at_once(smoke, tmp_path):
+    """Ctrl-C (SIGINT to the script's process group) while both workers plan: every worker is gone within
+    2 s, the script exits 130 with one line, the interrupted points' run files are closed as interrupted,
+    and the same command then finishes the sweep."""
+    config, _, table, _ = smoke
+    out = tmp_path / "interrupted"
+    command = [sys.executable, str(SCRIPT), str(SMOKE), "--workers", "2", "--out", str(out)]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(out.glob("runs/*/run.mcap"))) < 2:  # both workers have opened a point's run and plan it
+            assert process.poll() is None and time.monotonic() < deadline, "the workers did not start planning"
+            time.sleep(0.05)
+        workers = _pool_workers(process.pid)
+        assert len(workers) == 2
+        os.killpg(process.pid, signal.SIGINT)
+        signalled = time.monotonic()
+        while any(_alive(worker) for worker in workers):
+            assert time.monotonic() - signalled < 2.0, "a worker still runs 2 s after Ctrl-C"
+            time.sleep(0.02)
+        stdout, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert process.returncode == 130, stderr
+    lines = [line for line in stderr.split("\n") if line.strip() and config.name not in line]  # not the bar
+    assert lines == ["sweep: interrupted by SIGINT; the points complete so far are kept: run the same command to resume"], stderr
+    records = []  # the points left without result.json (a point may have finished just before the signal)
+    for folder in out.glob("runs/*"):
+        if read_result(folder) is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", IncompleteRunWarning)
+                records.append(load_run(folder, strict=False))
+    interrupted = [record for record in records if not record.complete]
+    assert interrupted and all(record.reason == "interrupted" for record in interrupted)
+    assert all("interrupted by SIGTERM" in record.problems[-1] for record in interrupted)  # the sweep stopped them
+    finished = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr
+    pd.testing.assert_frame_equal(_stable(pd.read_parquet(out / "table.parquet")), _stable(table))
+
+
 def test_failing_points_are_recorded_not_raised(tmp_path):
     # group_size 3 is not a conveyor layout (generate_conveyor_scene raises); node budget 1 leaves the other unsolved
     config = SweepConfig.from_dict({"name": "failing", "scenario": "generated_conveyor", "out": str(tmp_path),
@@ -112,8 +179,10 @@ def test_failing_points_are_recorded_not_raised(tmp_path):
     assert "generate_conveyor_scene" in (Path(raised["run_dir"]) / "error.txt").read_text()
     assert unsolved["status"] == "node_budget" and not unsolved["solved"] and unsolved["n_actions"] == 0
     assert "node budget spent" in unsolved["error"] and unsolved["nodes_expanded"] == 1
-    assert not (Path(unsolved["run_dir"]) / "run.mcap").exists()  # nothing to record, the report is in plan.json
     assert json.loads((Path(unsolved["run_dir"]) / "plan.json").read_text())["status"] == "node_budget"
+    record = load_run(unsolved["run_dir"])  # the search recorded as it ran: no trajectories, its events
+    assert record.complete and len(record["actions"]) == 0
+    assert record["search_events"]["kind"].tolist() == ["search_start", "expand"]
     recorded = [read_result(directory) for directory in table["run_dir"]]
     assert [(r["status"], r["error"]) for r in recorded] == list(zip(table["status"], table["error"]))
 
