@@ -1,4 +1,4 @@
-"""Command line: ``python -m sydebo demo``, ``plan``, ``track`` and ``figures``.
+"""Command line: ``python -m sydebo demo``, ``plan``, ``track``, ``runs`` and ``figures``.
 
 The demo runs the main job on the embedded default scene: the clutter scene planned end to end
 (``plan`` with ``experiments/configs/planner_quick.yaml``) and tracked on MuJoCo (``track``), in one run
@@ -7,8 +7,8 @@ writes its run folder, ``plan.json`` and ``actions.txt`` (the action table): the
 are opened before planning, the search is streamed into them, and SIGINT or SIGTERM closes the run as
 interrupted (exit status 130 or 143). ``track`` executes a run
 folder's plan on MuJoCo (`sydebo.sim.track_run`) with and without feed-forward and adds the tracking
-tables to the folder. ``figures`` re-runs the figure notebooks (`sydebo.figures`) and writes their PNG
-and PDF files.
+tables to the folder. ``runs`` lists the run folders below a folder (`sydebo.records.index`).
+``figures`` re-runs the figure notebooks (`sydebo.figures`) and writes their PNG and PDF files.
 """
 
 from __future__ import annotations
@@ -25,6 +25,9 @@ from .datafiles import DATA_DIR
 DEFAULT_RUNS = Path("runs")
 # quick settings (dt 0.05, capped stage-1 DDP): the demo's plan takes about 2 minutes on 2 cores
 DEMO_CONFIG = DATA_DIR.parent / "experiments" / "configs" / "planner_quick.yaml"
+# What `runs` prints (besides the settings that differ from the defaults); --csv writes every column.
+RUNS_SHOWN = ("run", "started", "scene", "status", "complete", "reason", "actions", "cost", "time_total", "seed",
+              "git_revision", "tracking.ff.fingertip_error_max")
 
 
 def _run_folder(out: str | None, prefix: str) -> Path:
@@ -110,6 +113,33 @@ def cmd_plan(args: argparse.Namespace) -> int:
     print(f"planned in {timings['total']:.1f} s (query {timings['query']:.1f} s, stage-1 DDP {timings['stage1_ddp']:.1f} s, "
           f"stage-2 ADMM {timings['stage2_admm']:.1f} s)")
     print(f"output written to {folder}")
+    return 0
+
+
+def cmd_runs(args: argparse.Namespace) -> int:
+    """The index of the run folders below a folder: a table on stdout (or CSV); 2 for a bad folder or key."""
+    from .records import RunRecordError, index
+
+    try:
+        table = index(args.directory)
+    except RunRecordError as error:
+        print(f"runs: {error}", file=sys.stderr)
+        return 2
+    if args.sort is not None:
+        if args.sort not in table:
+            print(f"runs: no column {args.sort!r} to sort by; the columns: {', '.join(table.columns)}", file=sys.stderr)
+            return 2
+        table = table.sort_values(args.sort, kind="stable", na_position="last")
+    if args.csv:
+        table.to_csv(sys.stdout, index=False)
+        return 0
+    if table.empty:
+        print(f"no run folders below {args.directory}")
+        return 0
+    shown = table[[c for c in RUNS_SHOWN if c in table] + [c for c in table if c.startswith("config.")]].copy()
+    shown["git_revision"] = shown["git_revision"].str[:10]
+    shown["started"] = shown["started"].dt.strftime("%Y-%m-%d %H:%M:%S")
+    print(shown.to_string(index=False))
     return 0
 
 
@@ -213,6 +243,11 @@ def build_parser() -> argparse.ArgumentParser:
     tracker.add_argument("--mcap-only", action="store_true",
                          help="accept a folder with run.mcap but no summary.parquet or replay.html")
     tracker.set_defaults(handler=cmd_track)
+    runs = sub.add_parser("runs", help="list the run folders below a folder: scene, settings, status, cost, times")
+    runs.add_argument("directory", nargs="?", default=str(DEFAULT_RUNS), help="where to look (default: runs)")
+    runs.add_argument("--sort", metavar="KEY", help="sort by this column (e.g. cost, started, time_total)")
+    runs.add_argument("--csv", action="store_true", help="every column, as CSV on stdout")
+    runs.set_defaults(handler=cmd_runs)
     figures = sub.add_parser("figures", help="regenerate the paper figures (PNG and PDF) by running the notebooks")
     figures.add_argument("--out", default="figures", help="figure folder (default: figures)")
     figures.add_argument("--small", action="store_true", help="the notebooks' small test-size parameters")

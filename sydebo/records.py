@@ -36,6 +36,7 @@ A run is written as it happens: `RunWriter` opens the folder and the MCAP file b
 (`RunWriter.add_planner_event`), and `RunWriter.finish_plan` completes it. A folder that already holds
 a run is refused, or, with ``overwrite``, replaced as a whole when the new run closes. Under
 `stop_on_signals`, SIGINT and SIGTERM raise `Interrupted`, and the file is closed as an interrupted run.
+`index(dir)` lists every run folder below a folder, one pandas row each.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ import collections
 import contextlib
 import dataclasses
 import datetime as _dt
+import hashlib
 import importlib.metadata
 import json
 import math
@@ -1003,3 +1005,129 @@ def load_plan(directory: str | Path) -> Any:
     return Plan(**{**base, "metadata": metadata}, **fields)
 
 
+
+# ------------------------------------------------------------------------------------------------
+# The index of run folders
+# ------------------------------------------------------------------------------------------------
+INDEX_COLUMNS = ("run", "started", "scene", "status", "complete", "reason", "actions", "cost", "search_events",
+                 "seed", "decompose", "n_solutions", "config_hash", "git_revision", "git_dirty", "problems", "run_dir")
+
+
+def index(directory: str | Path) -> pd.DataFrame:
+    """One row per run folder below ``directory`` (itself included): every folder with a ``run.mcap``,
+    in path order. A run folder's own subfolders (``solution_k`` of ``plan --solutions K``) belong to it
+    and hidden folders (a replacement being written) are skipped. Columns (`INDEX_COLUMNS`, then):
+
+    ``run`` (the path below ``directory``), ``started``, ``scene``, ``status`` (the plan's: ``solved``,
+    the search's status; empty for a run that is not a plan), ``complete``, ``reason``
+    (`RunRecord.reason`), ``actions`` (segments recorded), ``cost`` (the plan's total cost),
+    ``search_events``, ``seed``, the `plan` call's ``decompose`` and ``n_solutions``, ``config_hash``
+    (12 hex digits of the SHA-256 of the run's settings), ``git_revision`` and ``git_dirty``, ``problems``
+    (of an incomplete or unreadable run), ``run_dir``; ``config.<key>`` for every setting that differs
+    from the planner's defaults in some run (each row: its own value); ``time_<phase>`` from
+    ``/timings`` (s); ``tracking.ff.<metric>`` and ``tracking.pd.<metric>`` from ``tracking.json``
+    (with and without feed-forward). Reads each run file once, decoding only its timings.
+    """
+    root = Path(directory)
+    if not root.is_dir():
+        raise RunRecordError(f"{root} is not a folder")
+    rows, configs = [], []
+    for folder in _run_folders(root):
+        row, config = _index_row(folder, root)
+        rows.append(row)
+        configs.append((config, bool(row["status"])))
+    table = pd.DataFrame(rows, columns=None if rows else list(INDEX_COLUMNS))
+    for key, values in _changed_settings(configs).items():
+        table[f"config.{key}"] = values
+    if rows:
+        table["started"] = pd.to_datetime(table["started"], utc=True, errors="coerce")
+        for column in ("seed", "n_solutions"):
+            table[column] = table[column].astype("Int64")
+    return table
+
+
+def _run_folders(root: Path) -> list[Path]:
+    """The run folders at or below ``root`` (`index`), in path order."""
+    found = []
+    for folder, subfolders, files in os.walk(root):
+        subfolders[:] = sorted(name for name in subfolders if not name.startswith("."))
+        if MCAP_FILE in files:
+            found.append(Path(folder))
+            subfolders[:] = []
+    return sorted(found)
+
+
+def _index_row(folder: Path, root: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A run folder's `index` row and its settings (flattened, dotted keys)."""
+    row: dict[str, Any] = {column: None for column in INDEX_COLUMNS}
+    row.update(run=str(folder.relative_to(root)), run_dir=str(folder), complete=False, status="", problems="",
+               actions=0, search_events=0, cost=math.nan)
+    try:
+        contents = _read_mcap(folder / MCAP_FILE, topics=("/timings",))
+    except (RunRecordError, OSError) as error:
+        row.update(reason="unreadable", problems=str(error))
+        return row, {}
+    complete, reason, problems = _run_end(contents)
+    metadata = _decoded_metadata(contents.metadata)
+    run, extra = metadata.get("sydebo.run", {}), metadata.get("metadata", {})
+    plan, config, git = extra.get("plan", {}), metadata.get("config", {}), metadata.get("git", {})
+    row.update(started=run.get("started"), scene=run.get("scene"), seed=int(run["seed"]) if run.get("seed") else None,
+               status=plan.get("status", ""), complete=complete, reason=reason, actions=contents.counts["/plan/actions"],
+               cost=_nan(plan.get("cost")), search_events=contents.counts["/search/events"],
+               decompose=extra.get("decompose"), n_solutions=extra.get("n_solutions"),
+               config_hash=hashlib.sha256(_dumps(config)).hexdigest()[:12] if config else "",
+               git_revision=git.get("revision"), git_dirty=git.get("dirty"), problems="; ".join(problems))
+    row.update({f"time_{m['phase']}": m["seconds"] for _, m in contents.messages})
+    try:
+        row.update(_tracking_columns(folder))
+    except RunRecordError as error:
+        row["problems"] = "; ".join(filter(None, (row["problems"], str(error))))
+    return row, _flatten(config)
+
+
+def _tracking_columns(folder: Path) -> dict[str, Any]:
+    """``tracking.ff.<metric>`` / ``tracking.pd.<metric>``: every run-level value of ``tracking.json``."""
+    if not (folder / TRACKING_JSON).is_file():
+        return {}
+    columns = {}
+    for report in _read_tracking_summary(folder / TRACKING_JSON).to_dict("records"):
+        prefix = "tracking.ff." if report.pop("feedforward") else "tracking.pd."
+        columns.update({prefix + key: value for key, value in report.items() if not key.startswith("config.")})
+    return columns
+
+
+def _flatten(settings: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested settings as ``{"ddp.max_iterations": 30, ...}``."""
+    flat = {}
+    for key, value in settings.items():
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _changed_settings(configs: list[tuple[dict[str, Any], bool]]) -> dict[str, list[Any]]:
+    """Every setting that differs from the planner's defaults in some run: key -> each run's value.
+    ``configs``: per run its settings (flat) and whether it is a plan (its settings a `PlannerConfig`'s,
+    so a setting it does not name has the default; another run's is None)."""
+    from .planner import PlannerConfig
+
+    defaults = _flatten(json.loads(_dumps(PlannerConfig().to_dict())))
+    changed = sorted({key for config, _ in configs for key, value in config.items()
+                      if key not in defaults or defaults[key] != value})
+    return {key: [config.get(key, defaults.get(key) if is_plan else None) for config, is_plan in configs]
+            for key in changed}
+
+
+def latest_run(directory: str | Path, query: str | None = None) -> Path:
+    """The folder of the most recently started complete run below ``directory`` that ``query`` (a
+    `pandas.DataFrame.query` over `index`'s columns, e.g. ``"scene == 'clutter' and status == 'solved'"``)
+    selects; `RunRecordError` when none does."""
+    runs = index(directory)
+    runs = runs[runs["complete"].astype(bool)]
+    if query:
+        runs = runs.query(query)
+    if runs.empty:
+        raise RunRecordError(f"no complete run below {directory} matches {query!r}")
+    return Path(runs.sort_values("started", kind="stable")["run_dir"].iloc[-1])

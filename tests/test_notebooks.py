@@ -120,12 +120,13 @@ def test_notebook_without_parameters_cell_is_refused(tmp_path):
 
 @pytest.mark.slow
 def test_tracking_notebook_reads_a_run_folder(kernel_env, two_box_run, tmp_path):
-    """05_tracking with ``run_dir``: a planned run's record (the session's two-box clutter plan) tracked in its
-    scene. Slow: the default suite runs every notebook once, in `small_figures`."""
-    folder = two_box_run
+    """05_tracking with ``run_query``: a planned run's record (the session's two-box clutter plan), picked
+    from the index of the run folders, tracked in its scene. Slow: the default suite runs every notebook
+    once, in `small_figures`."""
     figures = tmp_path / "figures"
-    executed = run_notebook(NOTEBOOKS / "05_tracking.ipynb", {"figures_dir": str(figures), "run_dir": str(folder)},
-                            tmp_path, timeout=600)
+    parameters = {"figures_dir": str(figures), "runs_dir": str(two_box_run.parent),
+                  "run_query": "scene == 'clutter_2_g2_s0' and status == 'solved'"}
+    executed = run_notebook(NOTEBOOKS / "05_tracking.ipynb", parameters, tmp_path, timeout=600)
     assert _png_size(figures / "fig8_tracking.png") == FIGURES["05_tracking"][1]
     text = "".join(output.get("text", "") for cell in nbformat.read(executed, as_version=4).cells
                    for output in cell.get("outputs", []))

@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 
 from sydebo import records
-from sydebo.records import (IncompleteRunWarning, Interrupted, RecordConfig, RunRecordError, RunWriter, load_plan,
-                            load_run, load_rundata, save_plan, write_run)
+from sydebo.records import (IncompleteRunWarning, Interrupted, RecordConfig, RunRecordError, RunWriter, index,
+                            latest_run, load_plan, load_run, load_rundata, save_plan, write_run)
 from sydebo.trajectory import RunData, Segment
 
 REPO = Path(__file__).resolve().parent.parent
@@ -522,3 +522,76 @@ def test_an_unsolved_plan_is_recorded_with_its_report(tmp_path, run_data):
     back = load_plan(folder)
     assert (back.status, back.report, back.segments) == ("node_budget", "node budget spent", [])
 
+
+# ------------------------------------------------------------------------------------------------
+# the index of run folders
+# ------------------------------------------------------------------------------------------------
+def _indexed_tree(root: Path, run_data) -> None:
+    """A complete plan (quick settings, tracked), an interrupted run, a plain run, a folder that is not a
+    run, a run's own subfolder and a hidden folder."""
+    import dataclasses
+
+    from sydebo.planner import Plan, PlannerConfig
+
+    quick = dataclasses.replace(PlannerConfig(), dt=0.05, refine=False)
+    plan = Plan(segments=run_data.segments, scene="clutter", config=quick.to_dict(), seed=3, cost=12.5,
+                timings={"query": 1.0, "total": 4.0}, metadata={"decompose": True, "n_solutions": 1})
+    save_plan(plan, root / "plans" / "quick", record_config=NO_HTML)
+    (root / "plans" / "quick" / "tracking.json").write_text(json.dumps({
+        "format": records.FORMAT_NAME, "schema_version": records.SCHEMA_VERSION, "reports": [
+            {"feedforward": True, "fingertip_error_max": 0.001, "segments_not_followed": 0, "config": {"kp": 100.0}},
+            {"feedforward": False, "fingertip_error_max": 0.02, "segments_not_followed": 2, "config": {"kp": 100.0}}]}))
+    write_run(run_data, root / "plans" / "quick" / "solution_1", record_config=NO_HTML)  # part of the run above
+    with pytest.raises(Interrupted):
+        with RunWriter(root / "stopped", scene="conveyor", seed=1) as writer:
+            writer.add_event("expand", depth=0)
+            raise Interrupted(signal.SIGINT)
+    write_run(run_data, root / "plain", record_config=NO_HTML)
+    (root / "notes").mkdir()
+    (root / "notes" / "readme.txt").write_text("not a run")
+    write_run(run_data, root / ".hidden", record_config=NO_HTML)
+
+
+def test_index_lists_every_run_folder(tmp_path, run_data):
+    _indexed_tree(tmp_path, run_data)
+    table = index(tmp_path)
+    assert table["run"].tolist() == ["plain", "plans/quick", "stopped"]
+    rows = table.set_index("run")
+    quick, stopped, plain = rows.loc["plans/quick"], rows.loc["stopped"], rows.loc["plain"]
+    assert (quick["scene"], quick["status"], quick["complete"], quick["reason"]) == ("clutter", "solved", True, "finished")
+    assert (quick["actions"], quick["cost"], quick["seed"], quick["time_total"]) == (3, 12.5, 3, 4.0)
+    assert quick["tracking.ff.fingertip_error_max"] == 0.001 and quick["tracking.pd.segments_not_followed"] == 2
+    assert (stopped["complete"], stopped["reason"], stopped["actions"], stopped["search_events"]) == (False, "interrupted", 0, 1)
+    assert "interrupted by SIGINT" in stopped["problems"] and stopped["scene"] == "conveyor"
+    # the settings that differ from the planner's defaults: those of the quick plan, and the plain run's own
+    assert (quick["config.dt"], quick["config.refine"]) == (0.05, False)
+    assert plain["config.planner.alpha"] == 1.5 and pd.isna(quick["config.planner.alpha"])
+    assert quick["config_hash"] != plain["config_hash"] and len(quick["config_hash"]) == 12
+    revision = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    assert set(table["git_revision"]) == {revision or "unknown"}
+    assert latest_run(tmp_path, "scene == 'clutter' and status == 'solved'") == tmp_path / "plans" / "quick"
+    with pytest.raises(RunRecordError, match="no complete run below .* matches \"scene == 'kitchen'\""):
+        latest_run(tmp_path, "scene == 'kitchen'")
+    empty = index(tmp_path / "notes")
+    assert empty.empty and list(empty.columns) == list(records.INDEX_COLUMNS)
+    with pytest.raises(RunRecordError, match="is not a folder"):
+        index(tmp_path / "nowhere")
+
+
+def test_runs_command_prints_sorts_and_writes_csv(tmp_path, run_data, capsys):
+    import io
+
+    from sydebo import cli
+
+    _indexed_tree(tmp_path, run_data)
+    assert cli.main(["runs", str(tmp_path), "--sort", "search_events"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[:4] == ["run", "started", "scene", "status"] and "config.dt" in lines[0]
+    assert [line.split()[0] for line in lines[1:]] == ["plans/quick", "stopped", "plain"]  # 0, 1, 2 events
+    assert cli.main(["runs", str(tmp_path), "--csv", "--sort", "cost"]) == 0
+    table = pd.read_csv(io.StringIO(capsys.readouterr().out))
+    assert table["run"].tolist()[0] == "plans/quick" and "tracking.ff.fingertip_error_max" in table
+    assert cli.main(["runs", str(tmp_path), "--sort", "speed"]) == 2
+    assert capsys.readouterr().err.startswith("runs: no column 'speed' to sort by; the columns: run, started")
+    assert cli.main(["runs", str(tmp_path / "notes")]) == 0
+    assert capsys.readouterr().out.startswith("no run folders below")
