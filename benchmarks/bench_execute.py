@@ -10,7 +10,8 @@ ranges at magnitude 1 (`SCENE_RANGES`: the conveyor's belt speed +-20 %, belt st
 and box positions off by up to 2 cm and 5 degrees; the clutter boxes by up to 1 cm and 5 degrees).
 
 Prints a Markdown table per (scene, magnitude, mode): success rate, unintended contacts (deeper than 1 mm)
-and replans per episode, replan latency (median, p95, over every replan that ran), planning wall time
+and corrections per episode, their latency (median, p95, max over every correction that ran: retimings,
+bends, replans), the full replans (the planner ran) per episode and their median latency, planning wall time
 and execution wall time per episode, and the reactive executor's wall time as a ratio of the open-loop
 one on the same worlds. Episodes run in ``--workers`` processes, torch on one thread each. With ``--out``
 the episode and replan tables are written there (``episodes.parquet``/``.csv``, ``replans.parquet``)
@@ -36,6 +37,7 @@ from sydebo.sim import SampleRanges
 from sydebo.sim.episodes import MODES, episode_grid, run_episodes
 
 ROOT = Path(__file__).resolve().parents[1]
+FULL_REPLANS = ("replanned", "retried", "failed")  # corrections that ran the planner (not a retiming or a bend)
 SCENE_RANGES = {"conveyor": SampleRanges(), "clutter": SampleRanges(box_shift=0.01)}
 
 
@@ -60,12 +62,15 @@ def summarise(episodes: pd.DataFrame, replans: pd.DataFrame) -> pd.DataFrame:
         ran = replans[(replans["scene"] == scene) & (replans["magnitude"] == magnitude) & (replans["mode"] == mode)
                       & (replans["status"] != "skipped")] if len(replans) else pd.DataFrame(columns=["latency"])
         latency = ran["latency"].to_numpy()
+        full = ran[ran["status"].isin(FULL_REPLANS)]["latency"].to_numpy()  # the planner ran: slow
         rows.append({"scene": scene, "magnitude": magnitude, "mode": mode, "episodes": len(group),
                      "success": group["success"].mean(), "contacts/episode": group["unintended_contacts"].mean(),
                      "replans/episode": group["replans"].mean(),
                      "latency median (s)": float(np.median(latency)) if latency.size else math.nan,
                      "latency p95 (s)": float(np.percentile(latency, 95)) if latency.size else math.nan,
                      "latency max (s)": float(latency.max()) if latency.size else math.nan,
+                     "full replans/episode": full.size / len(group),
+                     "full replan latency median (s)": float(np.median(full)) if full.size else math.nan,
                      "planning (s)": group["planning_wall_time"].iloc[0],
                      "execution (s/episode)": group["wall_time"].mean()})
     table = pd.DataFrame(rows)

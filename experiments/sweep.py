@@ -1,16 +1,16 @@
 """Run a planner sweep: ``python experiments/sweep.py CONFIG.yaml [--workers N] [--out DIR]``.
 
 Plans every point of the sweep config not complete yet in ``--workers`` processes (spawned, one torch
-thread each; or on a Ray / Dask cluster with ``--backend``), with a progress bar on stderr, one run folder
+thread each; or on a Ray cluster with ``--backend ray``), with a progress bar on stderr, one run folder
 per point under ``OUT/runs/``, and writes the table ``OUT/table.parquet`` / ``OUT/table.csv``. Interrupted
 and restarted, it skips the points already complete. See docs/sweeps.md and ``sydebo.sweep``.
 Exit status: 0 when every point is solved, 1 when some are not (their errors are in the table),
-2 for a bad config or arguments.
+2 for a bad config or arguments, 130 / 143 when interrupted by SIGINT (Ctrl-C) / SIGTERM: the workers
+stop at once, the points complete so far are kept, and the same command resumes.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -18,19 +18,33 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
+from sydebo.cli import ArgumentParser, checked, print_error  # noqa: E402
 from sydebo.errors import SydeboError  # noqa: E402
+from sydebo.records import Interrupted, stop_on_signals  # noqa: E402
 from sydebo.sweep import BACKENDS, SweepConfig, pending_points, run_sweep  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="sweep", description=__doc__.split("\n")[0])
     parser.add_argument("config", help="sweep config YAML (experiments/configs/)")
-    parser.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    parser.add_argument("--workers", type=checked(int, "at_least_one"), default=2,
+                        help="parallel worker processes (default 2)")
     parser.add_argument("--out", help="output folder (default: the config's 'out')")
-    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default), ray or dask")
-    parser.add_argument("--address", help="the Ray / Dask cluster's address (default: start a local one)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default) or a Ray cluster")
+    parser.add_argument("--address", help="the Ray cluster's address, e.g. HEAD_NODE:6379, or auto "
+                        "(default: start a local one of --workers CPUs)")
     parser.add_argument("--retry-failed", action="store_true", help="run the points recorded with status 'error' again")
     args = parser.parse_args(argv)
+    try:
+        with stop_on_signals():
+            return sweep(args)
+    except Interrupted as stop:
+        print(f"sweep: {stop}; the points complete so far are kept: run the same command to resume", file=sys.stderr)
+        return stop.exit_status
+
+
+def sweep(args: argparse.Namespace) -> int:
+    """The sweep of the parsed arguments: its table on stdout, the exit status (module docstring)."""
     try:
         config = SweepConfig.load(args.config)
         total = len(config.points())
@@ -47,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             table = run_sweep(config, workers=args.workers, out=args.out, backend=args.backend, address=args.address,
                               retry_failed=args.retry_failed, progress=progress)
     except SydeboError as error:
-        print(f"sweep: {error}", file=sys.stderr)
+        print_error("sweep", error)
         return 2
     columns = ["name", "status", "n_actions", "total_cost", "nodes_expanded", "to_calls", "time_total"]
     print(table[columns].to_string(index=False))

@@ -1,5 +1,5 @@
 """Parameter sweeps of the planner: YAML-configured grids of points, run in parallel processes (or on a
-Ray / Dask cluster), one run folder per point, resumable, collected into one pandas table.
+Ray cluster), one run folder per point, resumable, collected into one pandas table.
 
     SweepConfig.load("experiments/configs/scalability_smoke.yaml")
       -> points(): the union over the config's grids of the Cartesian product of their axes
@@ -7,13 +7,15 @@ Ray / Dask cluster), one run folder per point, resumable, collected into one pan
          its parameters, the resolved planner settings and, for a scene file, the file's content)
       -> run_sweep(config, workers=2): every point not complete yet is planned by `run_point` in a
          worker process (spawn, one torch thread) into ``OUT/runs/<name>/`` (``point.json``, the plan's
-         run folder via `sydebo.records.save_plan`, ``plan.json``, ``error.txt`` on an exception) and
-         marked complete by ``result.json`` (its table row), written atomically and last
+         run folder streamed by a `sydebo.records.RunWriter` with its ``plan.json``, ``error.txt`` on an
+         exception) and marked complete by ``result.json`` (its table row), written atomically and last
       -> collect(config): ``OUT/table.parquet`` and ``OUT/table.csv``, one row per point, in point order
 
 A point that raises, or whose plan is not solved, is complete with its status and error recorded; it
 never stops the sweep. A point interrupted mid-run has no ``result.json``: the next run of the sweep
-clears its folder and plans it again, and skips every complete one. See docs/sweeps.md.
+clears its folder and plans it again, and skips every complete one. An interrupt of the sweep itself
+(`sydebo.records.Interrupted`, from SIGINT or SIGTERM under `sydebo.records.stop_on_signals`) stops the
+local workers at once: each closes its point's run file as interrupted. See docs/sweeps.md.
 """
 
 from __future__ import annotations
@@ -26,7 +28,11 @@ import itertools
 import json
 import multiprocessing
 import os
+import secrets
 import shutil
+import signal
+import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -34,7 +40,8 @@ from typing import Any, Callable, Iterator, Mapping
 
 import pandas as pd
 
-from sydebo.config import load, read_yaml, setting
+from sydebo.config import CHECKS, build, read_yaml, setting
+from sydebo.datafiles import is_file
 from sydebo.errors import ConfigError, SydeboError
 from sydebo.planner import PlannerConfig
 from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_conveyor_scene, load_scene
@@ -42,11 +49,12 @@ from sydebo.scenes import SCENES_DIR, Scene, generate_clutter_scene, generate_co
 GENERATORS = {"generated_clutter": generate_clutter_scene, "generated_conveyor": generate_conveyor_scene}
 BUILT_IN_SCENES = ("clutter", "conveyor")
 AXES = ("objects", "group_size", "decompose", "seed", "scene_seed")
-BACKENDS = ("local", "ray", "dask")
+AXIS_CHECKS = {"objects": "at_least_one", "group_size": "at_least_one", "seed": "seed", "scene_seed": "seed"}
+BACKENDS = ("local", "ray")
 RESULT_FILE = "result.json"  # the completion marker: the point's table row, written atomically, last
 POINT_FILE = "point.json"
-PLAN_FILE = "plan.json"
 ERROR_FILE = "error.txt"
+STOP_GRACE = 1.0  # s an interrupted worker has to close its run file after SIGTERM, before SIGKILL
 TABLE_FILE, TABLE_CSV = "table.parquet", "table.csv"
 # The table's statistics and timing columns (sydebo.planner `Plan.stats`, `Plan.timings`).
 STAT_KEYS = ("nodes_expanded", "nodes_generated", "edges_pruned", "to_calls", "stage1_ddp_calls", "stage1_problems",
@@ -160,14 +168,14 @@ class SweepConfig:
     def from_dict(cls, data: Mapping[str, Any], base_dir: str | Path = ".", source: Path | None = None) -> "SweepConfig":
         """A sweep from its YAML mapping (`SweepSpec`); relative ``planner`` and scene paths are read from
         ``base_dir`` (the config file's folder), ``out`` from the working directory."""
-        spec = load(SweepSpec, data, None if source is None else str(source))
+        spec = build(SweepSpec, data, None if source is None else str(source))
         base_dir = Path(base_dir)
         scene_file = None
         if spec.scenario in BUILT_IN_SCENES:
             scene_file = SCENES_DIR / f"{spec.scenario}.yaml"
         elif spec.scenario not in GENERATORS:
             scene_file = base_dir / spec.scenario
-            if not scene_file.is_file():
+            if not is_file(scene_file):
                 raise _spec_error(source, data, "scenario", f"one of {sorted(GENERATORS) + list(BUILT_IN_SCENES)} "
                                   f"or a scene file ({scene_file} does not exist)", spec.scenario)
         planner = _planner_config(spec, base_dir, source, data)
@@ -213,13 +221,15 @@ def _planner_config(spec: "SweepSpec", base_dir: Path, source, data) -> PlannerC
     settings: Mapping[str, Any] = {}
     if isinstance(spec.planner, str):
         path = base_dir / spec.planner
-        if not path.is_file():
+        if not is_file(path):
             raise _spec_error(source, data, "planner", "a planner config file", f"{path} (does not exist)")
         settings = read_yaml(path) or {}
+        if not isinstance(settings, Mapping):
+            raise ConfigError(source=str(path), expected="a mapping of planner settings", got=settings)
     elif spec.planner is not None:
         settings = spec.planner
     try:
-        return load(PlannerConfig, _merge(settings, spec.planner_overrides))
+        return build(PlannerConfig, _merge(settings, spec.planner_overrides))
     except ConfigError as error:  # named as the sweep's planner settings, with the overrides merged in
         raise error.located(None if source is None else str(source), key_prefix="planner") from None
 
@@ -230,8 +240,9 @@ def _axis(values, default, name: str, key: str, source, data) -> tuple:
     values = values if isinstance(values, tuple) else (values,)
     if not values:
         raise _spec_error(source, data, key, f"at least one value of '{name}'", [])
-    if name in ("objects", "group_size") and any(v < 1 for v in values):
-        raise _spec_error(source, data, key, f"positive integers for '{name}'", list(values))
+    check = AXIS_CHECKS.get(name)
+    if check is not None and not all(CHECKS[check][0](v) for v in values):
+        raise _spec_error(source, data, key, f"values of '{name}' {CHECKS[check][1]}", list(values))
     return values
 
 
@@ -276,12 +287,15 @@ def _empty_row(point: Point, run_dir: Path) -> dict[str, Any]:
 
 def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     """Plan one point into ``run_dir`` (cleared first) and return its table row, also written, last and
-    atomically, as ``run_dir/result.json``. Exceptions are recorded (``status`` "error", the message in
-    ``error``, the traceback in ``error.txt``), not raised. Sets torch to one thread (the worker's)."""
+    atomically, as ``run_dir/result.json``. The run file is opened before planning and the search
+    streamed into it (`sydebo.records.RunWriter`). Exceptions are recorded (``status`` "error", the
+    message in ``error``, the traceback in ``error.txt``), not raised; `sydebo.records.Interrupted`
+    passes through, the point left without ``result.json``. Sets torch to one thread (the worker's)."""
     import torch
 
     from sydebo.planner import plan
-    from sydebo.records import save_plan
+    from sydebo.records import RunWriter
+    from sydebo.scenes import scene_to_dict
 
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
@@ -292,11 +306,12 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     row = _empty_row(point, run_dir)
     started = time.perf_counter()
     try:
-        result = plan(point.scene(), decompose=point.decompose, seed=point.seed,
-                      config=PlannerConfig.from_dict(point.planner))
-        if result.segments:
-            save_plan(result, run_dir, overwrite=True)
-        (run_dir / PLAN_FILE).write_text(json.dumps(result.summary(), indent=2, default=str) + "\n")
+        scene, config = point.scene(), PlannerConfig.from_dict(point.planner)
+        with RunWriter(run_dir, scene=scene.name, scene_data=scene_to_dict(scene), config=config.to_dict(),
+                       seed=point.seed) as writer:
+            result = plan(scene, decompose=point.decompose, seed=point.seed, config=config,
+                          progress=writer.add_planner_event)
+            writer.finish_plan(result)
         row.update(status=result.status, solved=result.solved, error="" if result.solved else result.explain(),
                    n_actions=len(result.actions), n_subtasks=len(result.subtasks), total_cost=result.total_cost,
                    search_cost=result.search_cost)
@@ -308,6 +323,18 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     row["wall_time"] = time.perf_counter() - started
     _write_json_atomic(run_dir / RESULT_FILE, row)
     return row
+
+
+def _run_point_in_worker(point: Point, run_dir: str) -> dict[str, Any]:
+    """`run_point` in a local worker process: SIGTERM (the sweep stopping it) closes the point's run file
+    as interrupted and ends the process."""
+    from sydebo.records import Interrupted, stop_on_signals
+
+    try:
+        with stop_on_signals((signal.SIGTERM,)):
+            return run_point(point, run_dir)
+    except Interrupted as stop:
+        os._exit(stop.exit_status)  # leave the pool's loop: it would take the next point
 
 
 # ------------------------------------------------------------------------------------------------
@@ -334,51 +361,124 @@ def pending_points(config: SweepConfig, out: str | Path | None = None, retry_fai
     return pending
 
 
+RAY_AUTH_SETTINGS = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
+
+
+def _import_ray(local: bool):
+    """The ray module; ``local``: for a cluster on this machine, which then listens on the loopback interface
+    only (Ray's single-machine mode, read when ray is first imported)."""
+    if local and "ray" not in sys.modules:
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("backend 'ray' needs ray, which is not installed (pip install -r requirements-cluster.txt), "
+                         "or use the default local backend") from None
+    return ray
+
+
+@contextlib.contextmanager
+def local_ray_cluster(num_cpus: int) -> Iterator[str]:
+    """A Ray cluster of ``num_cpus`` CPUs on this machine, started with this process connected to it, for the
+    duration of the block (``--backend ray`` without ``--address``); yields its address, for drivers in
+    other processes (``--address``). It listens on the loopback interface only. Unless Ray's authentication
+    is configured (``RAY_AUTH_MODE``, ``RAY_AUTH_TOKEN`` or ``RAY_AUTH_TOKEN_PATH``), its token is a fresh one
+    in this process's environment while the block runs, inherited by the cluster and by the processes
+    started from here, and no file is written to ~/.ray."""
+    ray = _import_ray(local=True)
+    token = None if any(name in os.environ for name in RAY_AUTH_SETTINGS) else secrets.token_hex(32)
+    if token is not None:
+        os.environ["RAY_AUTH_TOKEN"] = token
+    try:
+        context = ray.init(num_cpus=num_cpus)
+        try:
+            yield context.address_info["address"]
+        finally:
+            ray.shutdown()
+    finally:
+        if token is not None:
+            os.environ.pop("RAY_AUTH_TOKEN", None)
+
+
 @contextlib.contextmanager
 def _submitter(backend: str, workers: int, address: str | None) -> Iterator[Callable[[Point, Path], concurrent.futures.Future]]:
     """``submit(point, run_dir) -> Future`` of `run_point` on the backend."""
     if backend == "local":
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            yield lambda point, directory: pool.submit(run_point, point, str(directory))
-    elif backend == "dask":
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise SweepError("backend 'dask' needs dask.distributed, which is not installed "
-                             "(pip install 'dask[distributed]'), or use the default local backend") from None
-        client = Client(address) if address else Client(n_workers=workers, threads_per_worker=1)
-        try:
-            executor = client.get_executor()
-            yield lambda point, directory: executor.submit(run_point, point, str(directory))
-        finally:
-            client.close()
+        with _local_pool(workers) as submit:
+            yield submit
     elif backend == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise SweepError("backend 'ray' needs ray, which is not installed (pip install ray), "
-                             "or use the default local backend") from None
-        if address:
-            ray.init(address=address)
-        else:
-            ray.init(num_cpus=workers)
-        try:
-            remote = ray.remote(num_cpus=1)(run_point)
+        ray = _import_ray(local=address is None)
+        with contextlib.ExitStack() as stack:
+            if not ray.is_initialized():  # else the connection the caller opened, as it is
+                if address:
+                    ray.init(address=address)
+                    stack.callback(ray.shutdown)
+                else:
+                    stack.enter_context(local_ray_cluster(workers))
+            # one CPU per point; a point whose worker dies is recorded, not retried (as with local processes)
+            remote = ray.remote(num_cpus=1, max_retries=0)(run_point)
             yield lambda point, directory: remote.remote(point, str(directory)).future()
-        finally:
-            ray.shutdown()
     else:
         raise SweepError(f"unknown backend {backend!r}; known: {list(BACKENDS)}")
+
+
+@contextlib.contextmanager
+def _local_pool(workers: int) -> Iterator[Callable[[Point, Path], concurrent.futures.Future]]:
+    """``submit(point, run_dir)`` on ``workers`` spawned processes. The workers ignore SIGINT (a Ctrl-C
+    reaches the whole process group): the sweep stops them. Leaving the block by an exception (an
+    interrupt) cancels the points not started and stops the workers at once: SIGTERM, which closes each
+    point's run file as interrupted, then SIGKILL for any still alive after `STOP_GRACE` s."""
+    context = multiprocessing.get_context("spawn")
+    before = set(multiprocessing.active_children())
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context)
+
+    def submit(point: Point, directory: Path) -> concurrent.futures.Future:
+        with _sigint_ignored():  # a worker started by this submission inherits the ignored SIGINT
+            return pool.submit(_run_point_in_worker, point, str(directory))
+
+    try:
+        yield submit
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_processes(set(multiprocessing.active_children()) - before)
+        raise
+    pool.shutdown()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored within the block (in the main thread; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _stop_processes(processes) -> None:
+    """SIGTERM to each process, then SIGKILL to those still alive `STOP_GRACE` s later."""
+    for process in processes:
+        process.terminate()
+    deadline = time.monotonic() + STOP_GRACE
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+            process.join()
 
 
 def run_sweep(config: SweepConfig, workers: int = 2, out: str | Path | None = None, backend: str = "local",
               address: str | None = None, retry_failed: bool = False,
               progress: Callable[[dict[str, Any]], None] | None = None) -> pd.DataFrame:
     """Run every pending point (`pending_points`) on ``workers`` processes of ``backend`` (``local``:
-    spawned processes; ``ray`` / ``dask``: a cluster at ``address``, or a local one, if installed; the
-    output folder must then be shared with the cluster's workers), call ``progress(row)`` as each
-    finishes, then write and return the table (`collect`). ``out`` overrides the config's folder."""
+    spawned processes; ``ray``: the Ray cluster this process is connected to, else the one at ``address``,
+    else a local one of ``workers`` CPUs; the output folder must then be shared with the cluster's
+    workers), call ``progress(row)`` as each finishes, then write and return the table (`collect`).
+    ``out`` overrides the config's folder."""
     if not isinstance(workers, int) or workers < 1:
         raise SweepError(f"workers must be a positive integer, got {workers!r}")
     if backend not in BACKENDS:
@@ -422,4 +522,4 @@ def collect(config: SweepConfig, out: str | Path | None = None) -> pd.DataFrame:
 
 
 __all__ = ["AXES", "BACKENDS", "Grid", "GridSpec", "Point", "SweepConfig", "SweepError", "SweepSpec", "collect", "pending_points",
-           "read_result", "run_dir", "run_point", "run_sweep"]
+           "local_ray_cluster", "read_result", "run_dir", "run_point", "run_sweep"]

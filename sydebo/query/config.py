@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
-from ..config import load, setting
+from ..config import build, load, setting
 from ..datafiles import DATA_DIR, resolve
 from ..errors import ConfigError
 
@@ -56,8 +56,9 @@ class IKConfig:
     rotation_tolerance: float = setting("positive")
     n_seeds: int = setting("positive")
     max_iterations: int = setting("positive")
-    seed: int = 0
+    seed: int = setting("seed", default=0)
     joint_margin: float = setting("non_negative", default=0.0)  # rad inside the planning joint box
+    step_rule: Literal["descent", "projected"] = "descent"  # inverse_kinematics' step rule (docs/dynamics.md)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,7 +253,7 @@ class QueryConfig:
 
     @staticmethod
     def from_dict(data: Mapping[str, Any], source: str = "query config") -> "QueryConfig":
-        return load(QueryConfig, data, source, error=QueryConfigError)
+        return build(QueryConfig, data, source, error=QueryConfigError)
 
 
 # How many durations each section lists: the motions to a pre-pose and to the pose; the throw's three phases.

@@ -13,6 +13,7 @@ to stay where it was last seen otherwise.
 from __future__ import annotations
 
 import collections
+import math
 from typing import Mapping
 
 import numpy as np
@@ -22,6 +23,7 @@ from ..scenes import Scene
 from ..spatial import quaternion_to_matrix
 
 RIDE_TOLERANCE = 0.01  # m: a box this close to its resting height over the belt rides on it
+STEADY_TOLERANCE = 0.1  # of the planned belt speed: how far the slopes of a window's halves may differ
 
 
 class Belief:
@@ -65,19 +67,32 @@ class Belief:
         return self.prior.copy() if velocity is None or span < self.min_span else velocity
 
     def belt_settled(self) -> bool:
-        """Whether the belt velocity is known well enough to act on: fitted over a full window, and
-        running (at least half the planned speed: a belt that has not started yet, or is starting within
-        the window, gives a slope that predicts its boxes far too late)."""
+        """Whether the belt velocity is known well enough to act on: fitted over a full window, running
+        (at least half the planned speed) and steady (the slopes of the window's two halves agree within
+        `STEADY_TOLERANCE` of the planned speed). A belt that has not started yet, or starts within the
+        window, gives a slope that predicts its boxes far too late."""
         velocity, span = self._fit()
         if velocity is None or span < 0.95 * self.window:
             return False
-        return float(np.linalg.norm(velocity)) >= 0.5 * float(np.linalg.norm(self.prior))
+        planned = float(np.linalg.norm(self.prior))
+        if float(np.linalg.norm(velocity)) < 0.5 * planned:
+            return False
+        newest = max(track[-1][0] for track in self._tracks.values() if track)
+        middle = newest - span / 2
+        early, _ = self._fit(until=middle)
+        late, _ = self._fit(since=middle)
+        return early is not None and late is not None \
+            and float(np.linalg.norm(early - late)) <= STEADY_TOLERANCE * planned
 
-    def _fit(self) -> tuple[np.ndarray | None, float]:
-        """(the least-squares velocity of the riding boxes or None, the time span it is fitted over)."""
+    def _fit(self, since: float = -math.inf, until: float = math.inf) -> tuple[np.ndarray | None, float]:
+        """(the least-squares velocity of the riding boxes or None, the time span it is fitted over), from
+        the observations between ``since`` and ``until``."""
         numerator, denominator, span = np.zeros(3), 0.0, 0.0
         for name, track in self._tracks.items():
             if len(track) < 2 or not self.rides(name):
+                continue
+            track = [(t, pose) for t, pose in track if since <= t <= until]
+            if len(track) < 2:
                 continue
             times = np.array([t for t, _ in track])
             positions = np.array([pose[:3] for _, pose in track])

@@ -11,14 +11,15 @@ the boxes where they were seen, and the belt's velocity estimated from the boxes
 the next grasp or push stroke -- where its box will be when the event begins, and compares that with
 where the plan expects it (the box pose the plan records for that event). While a box rides the belt it
 decides only once the belt's velocity is known (fitted over a full ``belief_window`` with the belt
-running). When the prediction is off by more than ``event_tolerance``, with ``replan=True``
+running steadily: `Belief.belt_settled`). When the prediction is off by more than ``event_tolerance``, with ``replan=True``
 (``replan=False`` runs the plan open loop) it corrects, the cheapest way first:
 
 * **retime** -- the part of the error along the belt is a box early or late: the wait before its
   approach (or before its push stroke) is shortened or lengthened by the time the box needs to reach
   the planned point at the believed belt velocity, or, for a late box with no wait ahead, the arm holds
   still at its next rest point for as long; everything after moves by as much (the joint trajectory is
-  unchanged);
+  unchanged). Only waits and rest points after the previous grasp or push count: holding before that
+  one would make its own box, riding on, arrive early;
 * **bend** -- what remains of a grasp's error (up to ``deform_limit``) moves the grasp: the approach
   bends toward the new grasp pose before its final descent and the lift bends back to the plan
   (`Deformer`), if the bent motion stays within the robot's limits and no closer to the believed scene
@@ -32,7 +33,8 @@ running). When the prediction is off by more than ``event_tolerance``, with ``re
   of its episode, then the plan continues.
 
 **Latency.** Corrections run in simulated time: the wall-clock time each takes is charged to the
-simulation, and the arm carries on with the schedule it has until a correction takes effect. A retiming
+simulation, and the arm carries on with the schedule it has until a correction takes effect; no new
+decision is taken while one is being computed. A retiming
 changes the schedule from ``RETIME_LEAD`` ahead, a bend from ``BEND_LEAD`` or 1.5 times the slowest
 bend so far ahead (computed again 2.5 times its latency ahead when it took longer than that). A replan
 takes over at a rest point of the arm (the start of an action, or during a wait) at least
@@ -74,6 +76,8 @@ GRIPPER_PIECES = ("close", "open")  # pieces in contact with a box: no hand-over
 FRAME_RATE = 50.0  # Hz: the frames of the arm and the boxes kept for replay
 RETIME_LEAD = 0.1  # s: a retiming changes the schedule from this far ahead (it takes about 10 ms)
 BEND_LEAD = 0.5  # s: a bend begins at least this far ahead (it takes 0.2-1 s), or 1.5 times the slowest so far
+MIN_RETIME = 0.02  # s: a smaller change of a wait is not worth making (the box moves < 1 mm meanwhile)
+MIN_WAIT_KNOT = 0.002  # s: a shortened wait keeps its knots at least this far apart (two simulator steps)
 REST_SPEED = 0.05  # rad/s: a knot this slow is at rest (a refined piece ends within ADMM's tolerance of rest)
 
 
@@ -82,7 +86,9 @@ class ExecutionConfig:
     """Executor settings (YAML: `sydebo.config.load`). ``sim``: the plant and controller;
     ``observation_rate`` (Hz) of the box sensor; ``event_tolerance`` (m): how far a box may be predicted
     from where the plan expects it at its grasp or push before the executor replans; ``deform_limit``
-    (m): the largest grasp correction made by bending the plan (larger ones are replanned); ``belief_window``
+    (m): the largest grasp correction made by bending the plan (larger ones are replanned);
+    ``push_tolerance`` (m): how far a belt box may be off across the belt at its push (the stroke starts
+    behind its face: the query's ``push.standoff``, 6 cm on the conveyor) before that counts; ``belief_window``
     (s): the observations the belt velocity is fitted over; ``latency_budget`` (s): how far ahead a
     replan's hand-over is set at least; ``max_replans``: a cap per execution; ``observation_seed``: the
     sensor noise's generator."""
@@ -91,6 +97,7 @@ class ExecutionConfig:
     observation_rate: float = setting("positive", default=20.0)
     event_tolerance: float = setting("positive", default=0.008)
     deform_limit: float = setting("positive", default=0.25)
+    push_tolerance: float = setting("non_negative", default=0.03)
     belief_window: float = setting("positive", default=1.0)
     latency_budget: float = setting("non_negative", default=1.0)
     max_replans: int = setting("at_least_one", default=40)
@@ -261,10 +268,11 @@ def _tail(segment: Segment, knot: int) -> Segment:
                                object_poses=poses, info={**segment.info, "pieces": pieces})
 
 
-def _retimed(segment: Segment, piece_name: str, delta: float, now: float) -> Segment | None:
+def _retimed(segment: Segment, piece_name: str, delta: float, now: float) -> tuple[Segment, float] | None:
     """``segment`` with its stationary piece ``piece_name`` lasting ``delta`` longer (its knots still
-    ahead of ``now`` spread again over the new span), the knots after it moved by ``delta``; None when
-    the piece is over or would end before ``now``."""
+    ahead of ``now`` spread again over the new span), the knots after it moved as much, and that change:
+    a shortening is cut to leave the knots ahead `MIN_WAIT_KNOT` apart. None when the piece is over or
+    the change would be under `MIN_RETIME`."""
     knot = 0
     for piece in segment.info.get("pieces", []):
         start, end = knot, knot + piece["N"]
@@ -275,12 +283,13 @@ def _retimed(segment: Segment, piece_name: str, delta: float, now: float) -> Seg
         if first > end:
             return None
         t = segment.t.copy()
+        delta = max(delta, t[first - 1] + MIN_WAIT_KNOT * (end - first + 1) - t[end])
+        if abs(delta) < MIN_RETIME:
+            return None  # nothing left to shorten
         new_end = t[end] + delta
-        if new_end <= t[first - 1] + 1e-6 * (end - first + 1):
-            return None
         t[first:end + 1] = np.linspace(t[first - 1], new_end, end - first + 2)[1:]
         t[end + 1:] += delta
-        return dataclasses.replace(segment, t=t)
+        return dataclasses.replace(segment, t=t), delta
     return None
 
 
@@ -310,6 +319,7 @@ class _Executor:
         self._references: dict[int, Any] = {}
         self.slowest = 0.0  # s: the slowest replan so far
         self.slowest_bend = 0.0  # s: the slowest bend so far
+        self.busy_until = -math.inf  # s: a correction is being computed until then (no new decision before)
 
     # -- the reference --------------------------------------------------------------------------
     def _reference(self, segment: Segment):
@@ -330,14 +340,24 @@ class _Executor:
             before = [s for s in self.schedule.segments if s.t_end <= t + 1e-9]
             last = before[-1] if before else self.schedule.segments[0]
             nxt = next((s for s in self.schedule.segments if s.t_start > t), None)
-            held = last.held_object if nxt is not None and nxt.held_object == last.held_object else None
+            # the box held on both sides of the gap stays held: the one the last segment holds or grasps
+            gripped = last.held_object or (_box(last.action) if _verb(last.action).startswith("grasp") else None)
+            held = gripped if nxt is not None and gripped is not None and nxt.held_object == gripped else None
             zero = np.zeros_like(last.q[-1])
             return (last.q[-1] if before else last.q[0]), zero, zero, held
         segment = self.schedule.segments[index]
         ref = self._reference(segment)
         k = min(int(round((t - ref.t[0]) / self.config.sim.timestep)), ref.t.size - 1)
-        held = segment.held_object if t < hold_end(segment) - 1e-9 else None
+        held = segment.held_object if t < hold_end(segment) - 1e-9 or self._holds_on(index) else None
         return ref.q[k], ref.qd[k], ref.qdd_dynamics[k], held
+
+    def _holds_on(self, index: int) -> bool:
+        """Whether segment ``index`` holds its box to its end and the next one holds the same box (a hold
+        split it, or a correction joined there): the box is not let go between them."""
+        segment = self.schedule.segments[index]
+        if segment.held_object is None or hold_end(segment) < segment.t_end - 1e-9 or index + 1 >= len(self.schedule.segments):
+            return False
+        return self.schedule.segments[index + 1].held_object == segment.held_object
 
     # -- deciding -------------------------------------------------------------------------------
     def next_event(self, t: float) -> tuple[int, str, float, np.ndarray] | None:
@@ -353,6 +373,8 @@ class _Executor:
         return None
 
     def decide(self, t: float) -> None:
+        if t < self.busy_until:
+            return
         event = self.next_event(t)
         if event is None:
             return
@@ -363,6 +385,8 @@ class _Executor:
         if self.belief.rides(box) and not self.belief.belt_settled():
             return  # the belt's velocity is not known yet: keep watching
         error = (self.belief.position(box, t_event) - expected)[:2]
+        if _verb(self.schedule.segments[index].action) == "push":
+            error = self._push_error(box, error)
         if np.linalg.norm(error) <= self.config.event_tolerance:
             return
         if len(self.replans) >= self.config.max_replans:
@@ -370,6 +394,16 @@ class _Executor:
         reason = f"{box} predicted {100 * np.linalg.norm(error):.1f} cm from where the plan meets it at t = {t_event:.2f} s"
         if not (self._retime(t, index, box, error, reason) or self._deform(t, index, box, error, reason)):
             self._replan(t, index, box, reason)
+
+    def _push_error(self, box: str, error: np.ndarray) -> np.ndarray:
+        """The part of a push's error that matters: a box on the belt off across it (along the stroke)
+        by up to ``push_tolerance`` is still met by the stroke, which starts behind its face."""
+        velocity = self.belief.belt_velocity()[:2]
+        speed2 = float(velocity @ velocity)
+        if not self.belief.rides(box) or speed2 <= 0:
+            return error
+        along = velocity * float(error @ velocity) / speed2
+        return along if np.linalg.norm(error - along) <= self.config.push_tolerance else error
 
     def _retime(self, t: float, index: int, box: str, error: np.ndarray, reason: str) -> bool:
         """Shift the event in time, if the error lies along the belt (module docstring): a wait before it
@@ -383,16 +417,16 @@ class _Executor:
         if abs(along) * math.sqrt(speed2) <= self.config.event_tolerance:
             return False  # what is off lies across the belt: the grasp moves instead (`_deform`)
         delta = -along  # the box reaches the planned point this much later (across it, `_deform` follows)
-        for j in range(index - 1, -1, -1):  # a wait before the event that can absorb the shift
+        for j in range(index - 1, self._after_previous_event(index) - 1, -1):  # a wait since the last event
             segment = self.schedule.segments[j]
             if segment.t_end <= t:
                 break
             if any(p["name"] == "wait" for p in segment.info.get("pieces", [])):
                 retimed = _retimed(segment, "wait", delta, t + RETIME_LEAD)
-                if retimed is not None:
-                    self.schedule.segments[j] = retimed
-                    self.schedule.shift_after(j, delta)
-                    self._record(t, f"{reason}: the wait moved by {delta:+.2f} s", time.perf_counter() - started, 0,
+                if retimed is not None:  # all of the shift, or as much as the wait has (a bend does the rest)
+                    self.schedule.segments[j], applied = retimed
+                    self.schedule.shift_after(j, applied)
+                    self._record(t, f"{reason}: the wait moved by {applied:+.2f} s", time.perf_counter() - started, 0,
                                  "retimed")
                     return True
         if delta <= 0:
@@ -450,9 +484,10 @@ class _Executor:
     def _rest_points(self, earliest: float, index: int) -> list[tuple[float, int, int]]:
         """(time, schedule index, knot) of every point before schedule segment ``index`` and from
         ``earliest`` on where the arm is at rest and free of contact: the ends of motion pieces, the
-        start of a segment, and every knot of a wait."""
+        start of a segment, and every knot of a wait; all after the contact event before ``index`` (a
+        grasp or push): holding the arm before that one would make its box, riding on, arrive early."""
         points = []
-        for j in range(index):
+        for j in range(self._after_previous_event(index), index):
             segment = self.schedule.segments[j]
             if segment.t_end < earliest:
                 continue
@@ -467,6 +502,14 @@ class _Executor:
                     if segment.t[k] >= earliest - 1e-9 and np.abs(segment.qd[k]).max() < REST_SPEED:
                         points.append((float(segment.t[k]), j, k))
         return sorted(set(points))
+
+    def _after_previous_event(self, index: int) -> int:
+        """The schedule index after the last grasp or push segment before ``index`` (0: none)."""
+        for j in range(index - 1, -1, -1):
+            verb = _verb(self.schedule.segments[j].action)
+            if verb.startswith("grasp") or verb == "push":
+                return j + 1
+        return 0
 
     def _handover(self, t: float, index: int) -> tuple[float, int, int] | None:
         """The earliest rest point at least the latency budget ahead, before event ``index``'s final
@@ -542,6 +585,7 @@ class _Executor:
             self.pending = None
 
     def _record(self, t, reason, latency, replaced, status):
+        self.busy_until = t + latency
         self.replans.append({"t": float(t), "reason": reason, "latency": float(latency),
                              "actions_replaced": int(replaced), "status": status})
 

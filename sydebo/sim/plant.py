@@ -71,7 +71,9 @@ class SimConfig:
     box_density_fallback: float = setting("positive", default=FALLBACK_BOX_DENSITY)  # kg/m^3, boxes of no known size
     payload_model: bool = True  # the controller's model carries the held box (False: its weight is a disturbance)
     grasp_tolerance: float = setting("non_negative", default=0.01)  # m: a hold welds its box only this close to inside it
-    settle_time: float = setting("non_negative", default=1.0)  # s: after a plan the world runs on (arm holding) before it is judged
+    # s: after a plan the world runs on (arm holding) before it is judged; a box dropped onto others in a bin
+    # can rock for 2 s (a conveyor drop measured at 1.6 cm/s after 1 s, at rest after 3 s)
+    settle_time: float = setting("non_negative", default=3.0)
 
     def __post_init__(self):
         validate(self)

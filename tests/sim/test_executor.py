@@ -135,3 +135,29 @@ def test_bad_input_is_a_clear_error(upstream_plan, upstream_scene, two_box_plan,
         execute(two_box_plan, upstream_scene)  # a plan from another scene
     with pytest.raises(SimError, match="no segments"):
         execute(dataclasses.replace(upstream_plan, segments=[]), upstream_scene)
+
+
+def test_the_execute_command_writes_its_episodes_refuses_a_used_folder_and_resumes(upstream_plan, tmp_path, capsys):
+    import pandas as pd
+
+    from sydebo.cli import main
+    from sydebo.records import load_run, save_plan
+
+    plan_dir, out = tmp_path / "plan", tmp_path / "episodes"
+    save_plan(upstream_plan, plan_dir)
+    command = ["execute", str(plan_dir), "--open-loop", "--out", str(out)]
+    assert main(command) == 0
+    first = pd.read_parquet(out / "episodes.parquet")
+    assert first["episode"].tolist() == [0] and first["success"].all()
+    assert load_run(out / "episode_000")["execution"]["summary"]["success"]
+    capsys.readouterr()
+    assert main(command) == 2  # a folder with episodes in it: refused, nothing touched
+    assert "not empty" in capsys.readouterr().err
+    assert main(command + ["--episodes", "2", "--resume"]) == 0  # episode 0 kept, episode 1 run
+    both = pd.read_parquet(out / "episodes.parquet")
+    assert both["episode"].tolist() == [0, 1]
+    pd.testing.assert_frame_equal(both.iloc[:1], first)
+    empty = tmp_path / "no_plan"
+    empty.mkdir()
+    assert main(["execute", str(empty), "--out", str(tmp_path / "other")]) == 2
+    assert "no_plan" in capsys.readouterr().err
