@@ -37,15 +37,17 @@ from sydebo.sim import SampleRanges
 from sydebo.sim.episodes import MODES, episode_grid, run_episodes
 
 ROOT = Path(__file__).resolve().parents[1]
+PLANNING_TIME = "planning_seconds.txt"  # beside a plan saved in --plans: its planning wall time
 FULL_REPLANS = ("replanned", "retried", "failed")  # corrections that ran the planner (not a retiming or a bend)
 SCENE_RANGES = {"conveyor": SampleRanges(), "clutter": SampleRanges(box_shift=0.01)}
 
 
 def planned(name: str, config: PlannerConfig, plans: Path | None):
-    """(the scene's plan, planning wall time in s; NaN when it was read from ``plans``)."""
+    """(the scene's plan, planning wall time in s: measured now, or when the plan in ``plans`` was made)."""
     folder = plans / name if plans is not None else None
     if folder is not None and (folder / "plan.json").is_file():
-        return load_plan(folder), math.nan
+        timing = folder / PLANNING_TIME
+        return load_plan(folder), float(timing.read_text()) if timing.is_file() else math.nan
     started = time.perf_counter()
     result = plan(load_scene(name), config=config, seed=0)
     seconds = time.perf_counter() - started
@@ -53,6 +55,7 @@ def planned(name: str, config: PlannerConfig, plans: Path | None):
         sys.exit(f"bench_execute: no plan for {name}: {result.explain()}")
     if folder is not None:
         save_plan(result, folder, overwrite=True)
+        (folder / PLANNING_TIME).write_text(f"{seconds!r}\n")
     return result, seconds
 
 
@@ -60,7 +63,7 @@ def summarise(episodes: pd.DataFrame, replans: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for (scene, magnitude, mode), group in episodes.groupby(["scene", "magnitude", "mode"], sort=False):
         ran = replans[(replans["scene"] == scene) & (replans["magnitude"] == magnitude) & (replans["mode"] == mode)
-                      & (replans["status"] != "skipped")] if len(replans) else pd.DataFrame(columns=["latency"])
+                      & (replans["status"] != "skipped")] if len(replans) else pd.DataFrame(columns=["latency", "status"])
         latency = ran["latency"].to_numpy()
         full = ran[ran["status"].isin(FULL_REPLANS)]["latency"].to_numpy()  # the planner ran: slow
         rows.append({"scene": scene, "magnitude": magnitude, "mode": mode, "episodes": len(group),

@@ -30,7 +30,7 @@ DEFAULT_RUNS = Path("runs")
 DEMO_CONFIG = DATA_DIR.parent / "experiments" / "configs" / "planner_quick.yaml"
 # What `runs` prints (besides the settings that differ from the defaults); --csv writes every column.
 RUNS_SHOWN = ("run", "started", "scene", "status", "complete", "reason", "actions", "cost", "time_total", "seed",
-              "git_revision", "tracking.ff.fingertip_error_max")
+              "git_revision", "tracking.ff.fingertip_error_max", "execution.success")
 
 
 def _run_folder(out: str | None, prefix: str) -> Path:

@@ -1134,7 +1134,8 @@ def index(directory: str | Path) -> pd.DataFrame:
     (of an incomplete or unreadable run), ``run_dir``; ``config.<key>`` for every setting that differs
     from the planner's defaults in some run (each row: its own value); ``time_<phase>`` from
     ``/timings`` (s); ``tracking.ff.<metric>`` and ``tracking.pd.<metric>`` from ``tracking.json``
-    (with and without feed-forward). Reads each run file once, decoding only its timings.
+    (with and without feed-forward); ``execution.<metric>`` from an execution's ``execution.json``
+    (success, goals, contacts, replans, latencies, ...). Reads each run file once, decoding only its timings.
     """
     root = Path(directory)
     if not root.is_dir():
@@ -1188,6 +1189,7 @@ def _index_row(folder: Path, root: Path) -> tuple[dict[str, Any], dict[str, Any]
     row.update({f"time_{m['phase']}": m["seconds"] for _, m in contents.messages})
     try:
         row.update(_tracking_columns(folder))
+        row.update(_execution_columns(folder))
     except RunRecordError as error:
         row["problems"] = "; ".join(filter(None, (row["problems"], str(error))))
     return row, _flatten(config)
@@ -1202,6 +1204,17 @@ def _tracking_columns(folder: Path) -> dict[str, Any]:
         prefix = "tracking.ff." if report.pop("feedforward") else "tracking.pd."
         columns.update({prefix + key: value for key, value in report.items() if not key.startswith("config.")})
     return columns
+
+
+def _execution_columns(folder: Path) -> dict[str, Any]:
+    """``execution.<metric>``: the summary of an execution's ``execution.json`` (`write_execution`)."""
+    if not (folder / EXECUTION_JSON).is_file():
+        return {}
+    try:
+        summary = json.loads((folder / EXECUTION_JSON).read_text())["summary"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise RunRecordError(f"{folder / EXECUTION_JSON} is unreadable: {error}") from None
+    return {f"execution.{key}": value for key, value in summary.items()}
 
 
 def _flatten(settings: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -3,9 +3,9 @@ estimated from its own observations of the boxes riding on it.
 
 Observations come with their time (the time the pose was true: the observation delay is the sensor's
 own, known latency). A box rides on the belt while its last observed centre is over the belt's top
-within `RIDE_TOLERANCE` of the height a box resting there has. The belt's velocity is the least-squares
-slope shared by every riding box over the last ``window`` seconds of observations (each box keeps its
-own offset), once the observations span at least ``min_span``; before that it is the scene's (the
+within `RIDE_TOLERANCE` of the height a box resting there has. The belt's velocity is the median of the
+riding boxes' least-squares slopes over the last ``window`` seconds of observations (robust to a box
+held back on the belt), once the observations span at least ``min_span``; before that it is the scene's (the
 planner's) belt velocity. A box is predicted to move with the belt velocity while it rides on it, and
 to stay where it was last seen otherwise.
 """
@@ -85,9 +85,10 @@ class Belief:
             and float(np.linalg.norm(early - late)) <= STEADY_TOLERANCE * planned
 
     def _fit(self, since: float = -math.inf, until: float = math.inf) -> tuple[np.ndarray | None, float]:
-        """(the least-squares velocity of the riding boxes or None, the time span it is fitted over), from
-        the observations between ``since`` and ``until``."""
-        numerator, denominator, span = np.zeros(3), 0.0, 0.0
+        """(the belt velocity from the observations between ``since`` and ``until`` or None, the time
+        span it is fitted over): each riding box's least-squares slope, then their median, so that a box
+        held back (touched by the gripper, pressed against another) does not drag the estimate."""
+        slopes, span = [], 0.0
         for name, track in self._tracks.items():
             if len(track) < 2 or not self.rides(name):
                 continue
@@ -97,12 +98,11 @@ class Belief:
             times = np.array([t for t, _ in track])
             positions = np.array([pose[:3] for _, pose in track])
             centred = times - times.mean()
-            numerator += centred @ (positions - positions.mean(0))
-            denominator += float(centred @ centred)
+            slopes.append(centred @ (positions - positions.mean(0)) / float(centred @ centred))
             span = max(span, float(times[-1] - times[0]))
-        if denominator <= 0:
+        if not slopes:
             return None, span
-        velocity = numerator / denominator
+        velocity = np.median(np.array(slopes), axis=0)
         velocity[2] = 0.0
         return velocity, span
 

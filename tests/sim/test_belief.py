@@ -46,3 +46,21 @@ def test_a_belt_that_has_not_started_is_not_settled_and_predicts_with_the_plan(b
     assert not belief.belt_settled()
     np.testing.assert_allclose(belief.belt_velocity(), BELT_VELOCITY)  # too short a span: the planned velocity
     np.testing.assert_allclose(belief.position("box_0", 1.15), START + np.array(BELT_VELOCITY) * 1.0, atol=1e-12)
+
+
+def test_a_box_held_back_on_the_belt_does_not_drag_the_estimate():
+    """Three boxes on the belt, one of them held still (pressed against something): the median of the
+    boxes' slopes is the belt's; a pooled fit would say two thirds of it."""
+    from .helpers import robot_and_tables
+
+    boxes = [{"name": f"box_{k}", "colour": "red", "size": [0.06, 0.06, 0.17],
+              "position": [0.6, -0.5 + 0.2 * k, BELT_TOP + 0.085]} for k in range(3)]
+    scene = robot_and_tables(boxes=boxes, sorting={"red": [], "black": []}, name="three_boxes_on_a_belt",
+                             belt={"name": "belt", "centre": [0.6, 0.0], "size": [0.4, 10.0], "top_z": BELT_TOP,
+                                   "velocity": list(BELT_VELOCITY)})
+    belief = Belief(scene, window=1.0)
+    for t in np.arange(0.0, 2.0, 1 / RATE):
+        belief.update(t, {f"box_{k}": np.array([0.6, -0.5 + 0.2 * k + (0.0 if k == 1 else BELT_VELOCITY[1] * t),
+                                                 START[2], 1.0, 0.0, 0.0, 0.0]) for k in range(3)})
+    assert belief.belt_settled()
+    np.testing.assert_allclose(belief.belt_velocity(), BELT_VELOCITY, atol=1e-12)

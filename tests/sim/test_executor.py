@@ -141,7 +141,7 @@ def test_the_execute_command_writes_its_episodes_refuses_a_used_folder_and_resum
     import pandas as pd
 
     from sydebo.cli import main
-    from sydebo.records import load_run, save_plan
+    from sydebo.records import index, load_run, save_plan
 
     plan_dir, out = tmp_path / "plan", tmp_path / "episodes"
     save_plan(upstream_plan, plan_dir)
@@ -150,6 +150,8 @@ def test_the_execute_command_writes_its_episodes_refuses_a_used_folder_and_resum
     first = pd.read_parquet(out / "episodes.parquet")
     assert first["episode"].tolist() == [0] and first["success"].all()
     assert load_run(out / "episode_000")["execution"]["summary"]["success"]
+    runs = index(out).set_index("run")  # the experiment index lists the episode with its outcome
+    assert runs.loc["episode_000", "execution.success"] and runs.loc["episode_000", "execution.replans"] == 0
     capsys.readouterr()
     assert main(command) == 2  # a folder with episodes in it: refused, nothing touched
     assert "not empty" in capsys.readouterr().err
@@ -161,3 +163,24 @@ def test_the_execute_command_writes_its_episodes_refuses_a_used_folder_and_resum
     empty.mkdir()
     assert main(["execute", str(empty), "--out", str(tmp_path / "other")]) == 2
     assert "no_plan" in capsys.readouterr().err
+
+
+def test_a_wait_stretches_and_shrinks_only_ahead_and_at_most_to_its_shortest(robot):
+    """`_retimed` against the arithmetic: knots of the wait ahead of now spread evenly over the new span, the
+    knots after it moved by the change; a shortening stops at MIN_WAIT_KNOT per knot ahead."""
+    from sydebo.sim.executor import MIN_RETIME, MIN_WAIT_KNOT, _retimed
+
+    from .helpers import Q_GOAL, Q_HOME, planned_segment
+
+    move = planned_segment(robot, Q_HOME, Q_GOAL, 2.0)  # 200 knot intervals of 10 ms
+    segment = dataclasses.replace(move, info={"pieces": [{"name": "transit", "N": 100}, {"name": "wait", "N": 100}]})
+    longer, applied = _retimed(segment, "wait", 0.5, now=1.5)
+    assert applied == 0.5
+    np.testing.assert_array_equal(longer.t[:151], segment.t[:151])  # what is behind now stays
+    np.testing.assert_allclose(longer.t[150:], np.linspace(segment.t[150], 2.5, 51), rtol=0, atol=1e-12)
+    shorter, applied = _retimed(segment, "wait", -5.0, now=0.5)  # more than the wait has
+    np.testing.assert_allclose(applied, 1.0 + MIN_WAIT_KNOT * 100 - 2.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.diff(shorter.t[100:]), MIN_WAIT_KNOT, rtol=0, atol=1e-12)
+    assert _retimed(segment, "wait", 0.5, now=2.5) is None  # the wait is over
+    assert _retimed(segment, "wait", MIN_RETIME / 2, now=0.5) is None  # too small to be worth it
+    assert _retimed(segment, "hold", 0.5, now=0.5) is None  # no such piece
