@@ -95,7 +95,9 @@ class ExecutionConfig:
 
     sim: SimConfig = SimConfig()
     observation_rate: float = setting("positive", default=20.0)
-    event_tolerance: float = setting("positive", default=0.008)
+    # m: the gripper opens 100 mm around boxes up to 65 mm wide: a grasp 12 mm off still closes around its
+    # box with 5 mm to spare on each side (a correction of less is not needed)
+    event_tolerance: float = setting("positive", default=0.012)
     deform_limit: float = setting("positive", default=0.25)
     push_tolerance: float = setting("non_negative", default=0.03)
     belief_window: float = setting("positive", default=1.0)
