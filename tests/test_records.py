@@ -156,7 +156,7 @@ def test_every_message_matches_its_json_schema(run_dir):
                 validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
             validators[channel.topic].validate(json.loads(message.data))
             counts[channel.topic] += 1
-    assert set(counts) == set(records.TOPICS)
+    assert set(counts) == {topic for topic in records.TOPICS if not topic.startswith("/sim/")}  # a plan's run
     with pytest.raises(jsonschema.ValidationError):  # the schemas do constrain the messages
         validators["/tf"].validate({"transforms": [{"parent_frame_id": "world", "child_frame_id": "box_0"}]})
 

@@ -89,6 +89,18 @@ def test_the_execution_record_round_trips(fast_belt_runs, upstream_scene, tmp_pa
     assert len(record["actions"]) == len(report.run.segments)  # the plan as executed
     html = (folder / "replay.html").read_text()
     assert "MeshCat.Viewer" in html and "ghost" in html
+    import json
+
+    import jsonschema
+    from mcap.reader import make_reader
+
+    with open(folder / "run.mcap", "rb") as stream:  # the /sim messages are valid under their channels' schemas
+        sim_topics = set()
+        for schema, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+            if channel.topic.startswith("/sim/"):
+                jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+                sim_topics.add(channel.topic)
+    assert {"/sim/joints", "/sim/boxes", "/sim/replans"} <= sim_topics
 
 
 def test_the_execution_replay_shows_the_simulated_arm_and_the_ghost(fast_belt_runs, upstream_scene, tmp_path):
