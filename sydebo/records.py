@@ -932,12 +932,7 @@ def _execution(path: Path, sim: dict[str, pd.DataFrame]) -> dict[str, Any]:
     execution: dict[str, Any] = {"joints": sim["sim_joints"], "box_poses": sim["sim_boxes"]}
     contacts, replans = sim["sim_contacts"], sim["sim_replans"]
     if path.is_file():
-        try:
-            document = json.loads(path.read_text())
-        except json.JSONDecodeError as error:
-            raise RunRecordError(f"{path} is not JSON: {error}") from None
-        if not isinstance(document, dict) or document.get("schema_version") != SCHEMA_VERSION:
-            raise RunRecordError(f"{path} is not an execution record of schema version {SCHEMA_VERSION}")
+        document = _read_document(path, "execution record")
         execution.update(summary=document["summary"], disturbance=document["disturbance"],
                          **{name: pd.DataFrame(document[name]) for name in EXECUTION_TABLES})
     else:
@@ -946,20 +941,27 @@ def _execution(path: Path, sim: dict[str, pd.DataFrame]) -> dict[str, Any]:
     return execution
 
 
-def _read_tracking_summary(path: Path) -> pd.DataFrame:
-    """``tracking.json`` as one row per report: ``feedforward``, the run-level errors, the number of
-    segments not followed, and the simulator config (``config.<field>`` columns)."""
-    if not path.is_file():
-        raise RunRecordError(f"run folder {path.parent} has {TRACKING_FILE} but not {path.name} (re-run the tracking)")
+def _read_document(path: Path, what: str) -> dict[str, Any]:
+    """A JSON document of a run folder (``tracking.json``, ``execution.json``), checked: JSON, a sydebo
+    document (``format``) of this schema version; else `RunRecordError` saying which."""
     try:
         document = json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise RunRecordError(f"{path} is not JSON: {error}") from None
     if not isinstance(document, dict) or document.get("format") != FORMAT_NAME:
-        raise RunRecordError(f"{path} is not a sydebo tracking summary")
+        raise RunRecordError(f"{path} is not a sydebo {what}")
     if document.get("schema_version") != SCHEMA_VERSION:
         raise RunRecordError(f"{path} has run-record schema version {document.get('schema_version')}; this sydebo "
                              f"reads version {SCHEMA_VERSION}")
+    return document
+
+
+def _read_tracking_summary(path: Path) -> pd.DataFrame:
+    """``tracking.json`` as one row per report: ``feedforward``, the run-level errors, the number of
+    segments not followed, and the simulator config (``config.<field>`` columns)."""
+    if not path.is_file():
+        raise RunRecordError(f"run folder {path.parent} has {TRACKING_FILE} but not {path.name} (re-run the tracking)")
+    document = _read_document(path, "tracking summary")
     rows = [{k: v for k, v in entry.items() if k not in ("config", "not_followed")} for entry in document["reports"]]
     for row, entry in zip(rows, document["reports"]):
         row.update({f"config.{k}": v for k, v in entry["config"].items()})
@@ -1210,10 +1212,9 @@ def _execution_columns(folder: Path) -> dict[str, Any]:
     """``execution.<metric>``: the summary of an execution's ``execution.json`` (`write_execution`)."""
     if not (folder / EXECUTION_JSON).is_file():
         return {}
-    try:
-        summary = json.loads((folder / EXECUTION_JSON).read_text())["summary"]
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        raise RunRecordError(f"{folder / EXECUTION_JSON} is unreadable: {error}") from None
+    summary = _read_document(folder / EXECUTION_JSON, "execution record").get("summary")
+    if not isinstance(summary, dict):
+        raise RunRecordError(f"{folder / EXECUTION_JSON} has no summary")
     return {f"execution.{key}": value for key, value in summary.items()}
 
 

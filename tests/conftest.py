@@ -6,10 +6,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from planned import quick_plan
 from sydebo.robot import load_robot
 
 REPO = Path(__file__).resolve().parent.parent
-QUICK_CONFIG = REPO / "experiments" / "configs" / "planner_quick.yaml"
 
 
 def pytest_collection_modifyitems(config, items):
@@ -63,16 +63,7 @@ def two_box_scene():
 def two_box_plan(two_box_scene, robot):
     """The two-box scene planned and refined with planner_quick.yaml (8 actions; about 20 s on 2 cores).
     Shared by every test that needs a refined plan: treat it as read-only."""
-    from sydebo.planner import PlannerConfig, plan
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        result = plan(two_box_scene, config=PlannerConfig.load(QUICK_CONFIG), robot=robot)
-    finally:
-        torch.set_num_threads(threads)
-    assert result.solved, result.explain()
-    return result
+    return quick_plan(two_box_scene, robot)
 
 
 @pytest.fixture(scope="session")

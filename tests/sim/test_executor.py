@@ -7,14 +7,11 @@ import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
 from sydebo.config import load
 from sydebo.errors import ConfigError
 from sydebo.sim import Disturbance, ExecutionConfig, SimError, execute
 from sydebo.sim.episodes import Episode, episode_grid, run_episode
-
-QUICK_CONFIG = "experiments/configs/planner_quick.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -28,16 +25,9 @@ def upstream_scene():
 
 @pytest.fixture(scope="module")
 def upstream_plan(upstream_scene, robot):
-    from sydebo.planner import PlannerConfig, plan
+    from planned import quick_plan
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        result = plan(upstream_scene, config=PlannerConfig.load(QUICK_CONFIG), robot=robot)
-    finally:
-        torch.set_num_threads(threads)
-    assert result.solved, result.explain()
-    return result
+    return quick_plan(upstream_scene, robot)
 
 
 @pytest.fixture(scope="module")
