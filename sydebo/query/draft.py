@@ -123,6 +123,7 @@ class Draft:
     # Re-times what depends on when the motion ends (waits, belt-box targets) after durations change;
     # returns the steps whose targets moved, to be solved again.
     sync: Callable[[], list[Step]] | None = None
+    synced_end: float | None = None  # the end time the last sync aimed at (a dropped transit changes it)
 
     def fail(self, reason: str, **details) -> None:
         if self.failure is None:

@@ -168,9 +168,10 @@ def sketch_approach(query, draft: Draft) -> None:
         target = _grasp_pose(query, action.grasp_mode, placement.pose_at(draft.end_time), above_centre)
         approach_start = _grasp_pose(query, action.grasp_mode, placement.pose_at(draft.end_time - grasp_step.duration),
                                      above_centre)
-        moved = [] if np.array_equal(grasp_step.target, target) else [pre_step, grasp_step]
-        grasp_step.target = target
-        pre_step.target = moved_along(approach_start, (-grasp.approach, 0.0, 0.0))
+        pre_target = moved_along(approach_start, (-grasp.approach, 0.0, 0.0))
+        unchanged = np.array_equal(grasp_step.target, target) and np.array_equal(pre_step.target, pre_target)
+        moved = [] if unchanged else [pre_step, grasp_step]
+        grasp_step.target, pre_step.target = target, pre_target
         if pre_step.transit is not None:
             pre_step.transit.target = transit_target(query, draft, pre_step.transit)
             moved = [pre_step.transit, *moved] if moved else []

@@ -14,8 +14,10 @@ from .draft import Draft, Step, ceil_knots, knots, timed_step
 from .ik import solve_waypoints
 from .state import BoxPlacement
 
-# Rounds of stretching and re-solving belt-box waypoints before a child whose timing still changes is pruned.
-_RETIME_ROUNDS = 4
+# Rounds of stretching and re-solving belt-box waypoints before a child whose timing still changes is pruned:
+# a belt box's grasp and pre-grasp are aimed at two times that both move with the end time, and a motion
+# stretched 4x (tests/query/test_timing.py) settled in more than 4 rounds.
+_RETIME_ROUNDS = 8
 
 
 def push_wait(box_position, box_time: float, lane_point, belt_velocity, arrival_time: float) -> float:
@@ -61,7 +63,8 @@ def set_wait(query, draft: Draft, seconds: float, before: Step | None, width: fl
 
 def retime(query, drafts: list[Draft]) -> None:
     """Stretch the free and hold motions that the IK solutions make too fast, then re-time what depends
-    on the end time (``Draft.sync``): waits shrink or grow, and a belt box's grasp moves to where the box
+    on the end time (``Draft.sync``; also when the end time moved otherwise, e.g. a transit out of reach was
+    dropped): waits shrink or grow, and a belt box's grasp moves to where the box
     is at the new end, which is solved again and may need a longer motion in turn; a child whose timing
     has not settled after ``_RETIME_ROUNDS`` rounds is pruned."""
     active = [i for i, draft in enumerate(drafts) if draft.failure is None]
@@ -69,8 +72,10 @@ def retime(query, drafts: list[Draft]) -> None:
         moved = {}
         for i in active:
             draft = drafts[i]
-            if stretch(query, draft) and draft.sync is not None:
+            stretched = stretch(query, draft)
+            if draft.sync is not None and (stretched or draft.end_time != draft.synced_end):
                 steps = draft.sync()
+                draft.synced_end = draft.end_time
                 if steps and draft.failure is None:
                     moved[i] = steps
         if not moved:
