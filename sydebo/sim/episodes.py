@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from .disturbance import Disturbance, SampleRanges
-from .executor import ExecutionConfig, ExecutionReport, execute
+from .executor import ExecutionConfig, ExecutionReport, episode_disturbance, episode_row, execute
 
 MODES = {"open loop": False, "reactive": True}
 
@@ -48,8 +48,6 @@ def episode_grid(magnitudes: Iterable[float | None], modes: Iterable[str], episo
 def run_episode(plan, scene, episode: Episode, ranges: SampleRanges = SampleRanges(),
                 config: ExecutionConfig = ExecutionConfig(), disturbance: Disturbance | None = None) -> ExecutionReport:
     """Execute ``plan`` in ``episode``'s world (``disturbance`` as given, else the sampled one)."""
-    from .executor import episode_disturbance
-
     world = episode_disturbance(scene, episode.seed, episode.magnitude, disturbance, ranges)
     return execute(plan, scene, world, replan=MODES[episode.mode],
                    config=dataclasses.replace(config, observation_seed=episode.seed))
@@ -91,8 +89,6 @@ def _one_thread() -> None:
 
 def _episode_job(job) -> tuple[dict, pd.DataFrame]:
     """One episode in a worker: its row and its replans (the report's time series stay in the worker)."""
-    from .executor import episode_row
-
     plan, scene, episode, ranges, config = job
     report = run_episode(plan, scene, episode, ranges, config)
     row = episode_row(episode.index, episode.seed, episode.magnitude, MODES[episode.mode], report)

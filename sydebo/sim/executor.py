@@ -397,26 +397,34 @@ class _Executor:
         if not (self._retime(t, index, box, error, reason) or self._deform(t, index, box, error, reason)):
             self._replan(t, index, box, reason)
 
-    def _push_error(self, box: str, error: np.ndarray) -> np.ndarray:
-        """The part of a push's error that matters: a box on the belt off across it (along the stroke)
-        by up to ``push_tolerance`` is still met by the stroke, which starts behind its face."""
+    def _along_belt(self, box: str, error: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """(the part of ``error`` along the believed belt velocity, in seconds of belt travel; that part as
+        a vector), or None when ``box`` does not ride a moving belt."""
         velocity = self.belief.belt_velocity()[:2]
         speed2 = float(velocity @ velocity)
         if not self.belief.rides(box) or speed2 <= 0:
+            return None
+        seconds = float(error @ velocity) / speed2
+        return seconds, seconds * velocity
+
+    def _push_error(self, box: str, error: np.ndarray) -> np.ndarray:
+        """The part of a push's error that matters: a box on the belt off across it (along the stroke)
+        by up to ``push_tolerance`` is still met by the stroke, which starts behind its face."""
+        split = self._along_belt(box, error)
+        if split is None:
             return error
-        along = velocity * float(error @ velocity) / speed2
+        along = split[1]
         return along if np.linalg.norm(error - along) <= self.config.push_tolerance else error
 
     def _retime(self, t: float, index: int, box: str, error: np.ndarray, reason: str) -> bool:
         """Shift the event in time, if the error lies along the belt (module docstring): a wait before it
         shrinks or grows, or, for a late box, the arm holds at its next rest point before the event."""
         started = time.perf_counter()
-        velocity = self.belief.belt_velocity()[:2]
-        speed2 = float(velocity @ velocity)
-        if not self.belief.rides(box) or speed2 <= 0:
+        split = self._along_belt(box, error)
+        if split is None:
             return False
-        along = float(error @ velocity) / speed2
-        if abs(along) * math.sqrt(speed2) <= self.config.event_tolerance:
+        along, along_vector = split
+        if np.linalg.norm(along_vector) <= self.config.event_tolerance:
             return False  # what is off lies across the belt: the grasp moves instead (`_deform`)
         delta = -along  # the box reaches the planned point this much later (across it, `_deform` follows)
         for j in range(index - 1, self._after_previous_event(index) - 1, -1):  # a wait since the last event
