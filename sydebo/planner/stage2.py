@@ -16,6 +16,7 @@ from typing import Any
 import torch
 
 from ..query import GeometricQuery
+from ..query.clearance import left_out
 from ..search import RefineResult
 from .config import CARRYING, PlannerConfig
 from .pieces import Payloads, Stage2Blocks, refine_segment, too_short
@@ -119,7 +120,7 @@ def clearance(refined: SegmentSolution, world, query: GeometricQuery) -> dict[st
     t0, t1 = s.t_start, s.t_start + s.duration
 
     def lowest(subset):
-        return query.clearance(subset, world, t0, t1, held, exclude={s.box})
+        return query.clearance(subset, world, t0, t1, held, exclude=left_out(s.box, s.clears_own_box))
 
     gap, obstacle, point, part, knot = lowest(poses)
     if obstacle is None:

@@ -49,6 +49,6 @@ def _segments(query, draft: Draft) -> tuple[tuple[MotionSegment, ...], ThrowRele
         goal_qd = throw.qd if throw is not None and index == draft.throw.swing else zero
         segments.append(MotionSegment(draft.action.name, step.name, step.interaction, q, goal_q, qd, goal_qd, step.N,
                                       step.dt, t, box, step.gripper_width, query.config.gripper.force,
-                                      step.q is None, step.target, step.checked))
+                                      step.q is None, step.target, step.checked, step.clears_own_box))
         q, qd, t = goal_q, goal_qd, t + step.duration
     return tuple(segments), throw

@@ -94,10 +94,18 @@ def clearance_violations(query, drafts: list[Draft]) -> dict[int, tuple]:
         draft = drafts[i]
         held = draft.world.held if step.interaction in ("hold", "throw") else None
         gap, obstacle, point, part, _ = gripper_clearance(query, poses, draft.world, t0, t1, held,
-                                                          exclude={draft.action.box})
+                                                          exclude=left_out(draft.action.box, step.clears_own_box))
         if gap < config.margin and (i not in worst or gap < worst[i][1]):
             worst[i] = (step, gap, obstacle, point, part)
     return worst
+
+
+def left_out(box: str | None, clears_own_box: bool) -> set:
+    """The boxes a move's clearance check leaves out: the action's own ``box`` (the gripper reaches into
+    it, holds it or pushes it), unless the move ``clears_own_box``: the move to a pre-grasp, which must not
+    sweep the gripper through the box it is about to grasp -- a side grasp's pre-grasp stands beside a
+    belt box's path, below its top, and the box rides toward it (a top grasp's stands above the box)."""
+    return set() if clears_own_box or box is None else {box}
 
 
 def gripper_clearance(query, poses: np.ndarray, world: WorldState, t0: float, t1: float, held: HeldBox | None = None,

@@ -42,7 +42,8 @@ class Step:
     `sydebo.query.timing.stretch` may lengthen. ``checked``: a motion whose path the clearance check
     covers (transfer moves, transits, the throw's wind-up, swing and follow-through); ``transfer``: one
     that may be given a transit (``transit``: the one inserted before it; ``transit_dropped``: IK could
-    not reach it); ``optional``: a transit, dropped rather than pruning its child when IK fails."""
+    not reach it); ``optional``: a transit, dropped rather than pruning its child when IK fails.
+    ``clears_own_box``: the check covers the action's own box too (`sydebo.query.clearance.left_out`)."""
 
     name: str
     interaction: str
@@ -59,6 +60,7 @@ class Step:
     optional: bool = False
     start_pose: np.ndarray | None = None  # a transit's: the TCP pose the move starts from
     candidate: int = 0  # a transit's: which of `sydebo.query.transits.transit_candidates` it aims at
+    clears_own_box: bool = False
 
     @property
     def duration(self) -> float:

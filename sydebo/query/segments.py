@@ -32,7 +32,8 @@ class MotionSegment:
     ``gripper_force``: the finger command during the segment. ``stationary``: the arm holds still (a
     gripper action or a wait); ``target``: the waypoint's TCP pose in the world, None when stationary;
     ``checked``: a motion whose path must keep the clearance margin (transfer moves, transits, the throw's
-    pieces: `ClearanceConfig`), not one that ends at or leaves a contact."""
+    pieces: `ClearanceConfig`), not one that ends at or leaves a contact; ``clears_own_box``: that check
+    covers ``box`` too (`sydebo.query.clearance.left_out`)."""
 
     action: str
     name: str
@@ -50,6 +51,7 @@ class MotionSegment:
     stationary: bool
     target: np.ndarray | None
     checked: bool = False
+    clears_own_box: bool = False
 
     @property
     def duration(self) -> float:

@@ -154,6 +154,7 @@ def sketch_approach(query, draft: Draft) -> None:
     _lift(query, draft, "free", gripper.open_width)
     # Targets are set by aim() once the end time is known: belt boxes are aimed at where they will be then.
     pre_step = _step(query, "pre-grasp", grasp.durations[0], "free", gripper.open_width, np.eye(4), transfer=True)
+    pre_step.clears_own_box = True  # only the final approach closes in on the box (`clearance.left_out`)
     grasp_step = _step(query, "grasp", grasp.durations[1], "free", gripper.open_width, np.eye(4))
     draft.steps += [pre_step, grasp_step]
     height = query.scene.box(action.box).size[2]

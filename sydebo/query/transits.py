@@ -66,7 +66,8 @@ def insert_transit(query, draft: Draft, step: Step) -> Step:
     index = draft.steps.index(step)
     start = draft.pose_before(step)
     transit = Step("transit", step.interaction, step.N, step.dt, step.gripper_width, None,
-                   nominal=step.nominal, checked=True, optional=True, start_pose=start)
+                   nominal=step.nominal, checked=True, optional=True, start_pose=start,
+                   clears_own_box=step.clears_own_box)
     step.N, step.dt = knots(query.config.timing, config.descent_duration, True, round)
     step.nominal = (step.N, step.dt)
     step.transit = transit

@@ -36,6 +36,7 @@ from ..spatial import yaw_pose
 from ..trajectory import Segment
 
 MIN_RAMP = 0.3  # s: the shortest time a bend may take to reach the new grasp pose
+IK_ITERATIONS = 400  # a grasp 10-15 cm off needs 150-300 steps to 0.1 mm
 
 
 def _quintic(s: np.ndarray):
@@ -95,8 +96,11 @@ class Deformer:
         pose = frame_pose(robot, q, robot.tcp_frame)
         target = pose.clone()
         target[:3, 3] += torch.as_tensor(self.base[:3, :3].T @ shift, dtype=robot.dtype)
+        # the robot's own joint range (module docstring); the projected rule slides along a face of it
+        # where the descent rule stalls short of the tolerance within its default iteration count
         result = inverse_kinematics(robot, target, robot.tcp_frame, q_seed=q, n_seeds=1, position_tolerance=1e-4,
-                                    rotation_tolerance=1e-3)
+                                    rotation_tolerance=1e-3, limits="urdf", step_rule="projected",
+                                    max_iterations=IK_ITERATIONS)
         if not bool(result.success):
             return None
         return (result.q - q).numpy()

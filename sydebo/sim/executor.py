@@ -616,10 +616,10 @@ def execute(plan, scene=None, disturbance: Disturbance | None = None, replan: bo
     executor = _Executor(plan, scene, disturbance, replan, config)
     series = _run(executor)
     sim = executor.sim
-    sim.hold_still(config.sim.settle_time)
+    settled = sim.settled_state(config.sim.settle_time)
     series[3].append(_frame(sim))
     executed = dataclasses.replace(executor.run, segments=executor.schedule.segments)
-    outcome = evaluate_outcome(executed, scene, sim.state(), sim.contact_log(), sim.plant.free_box_position)
+    outcome = evaluate_outcome(executed, scene, settled, sim.contact_log(), sim.plant.free_box_position)
     tip_error, joint_error = _tracking_errors(executor, *series[:3])
     frame_t = np.array([f[0] for f in series[3]])
     return ExecutionReport(

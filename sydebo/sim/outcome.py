@@ -2,7 +2,8 @@
 simulated world.
 
 **Goals** are the task's PDDL goals (`sydebo.symbolic.problem_from_scene`), each evaluated on the
-box's simulated pose and velocity:
+box's simulated pose and velocity after the settling time (`Simulation.settled_state`: the velocity is
+the mean over its last 0.1 s, which a box resting on another chatters through):
 
 * ``(on box table)``: the box rests -- speed below `REST_SPEED` (1 cm/s) and tilt (the angle of its
   own z axis from the vertical) below `MAX_TILT` (10 degrees) -- its centre over the table's top

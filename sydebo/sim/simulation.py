@@ -46,6 +46,7 @@ from .plant import BOX_BIT, ROBOT_BIT, STATIC_BIT, ControllerModel, SimConfig, S
     relative_pose, weld_here
 
 CONTACT_COLUMNS = ("t", "geom_a", "geom_b", "depth", "force")
+SETTLE_WINDOW = 0.1  # s: the settled boxes' velocities are their mean over this last part of the settling
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,3 +278,19 @@ class Simulation:
         self.command(self.q_ref, np.zeros_like(self.q_ref), None, held=None)
         for _ in range(int(round(duration / self.config.timestep))):
             self.step()
+
+    def settled_state(self, duration: float) -> SimState:
+        """`hold_still` for ``duration`` s, then the state, with each box's linear velocity the mean over
+        the last `SETTLE_WINDOW` (its displacement over that time): a box resting on another chatters at
+        1 kHz with instantaneous speeds of about 1 cm/s while it creeps by a fraction of a millimetre a
+        second."""
+        window = min(SETTLE_WINDOW, duration)
+        self.hold_still(duration - window)
+        before = self.box_positions()
+        self.hold_still(window)
+        state = self.state()
+        if window <= 0:
+            return state
+        velocities = {name: np.concatenate([(state.box_poses[name][:3] - before[name]) / window, v[3:]])
+                      for name, v in state.box_velocities.items()}
+        return dataclasses.replace(state, box_velocities=velocities)

@@ -222,9 +222,8 @@ def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: Si
     saturated = raw_ratio > 1.0
     outcome = None
     if scene_obj is not None:
-        simulation.hold_still(config.settle_time)
-        outcome = evaluate_outcome(run, scene_obj, simulation.state(), simulation.contact_log(),
-                                   sim.free_box_position)
+        settled = simulation.settled_state(config.settle_time)
+        outcome = evaluate_outcome(run, scene_obj, settled, simulation.contact_log(), sim.free_box_position)
     with torch.no_grad():
         q_ref_t = torch.from_numpy(ref.q)
         tips_ref = np.stack([frame_pose(robot, q_ref_t, name)[:, :3, 3].numpy() for name in FINGERTIPS], 1)

@@ -3,31 +3,11 @@
 from __future__ import annotations
 
 import pytest
-from pyperplan.heuristics.relaxation import hFFHeuristic
-from pyperplan.search import greedy_best_first_search
 
 from sydebo.query import GeometricQuery
 from sydebo.scenes import load_scene
-from sydebo.symbolic import plan_by_decomposition, problem_from_scene
 
-from .helpers import run_plan
-
-
-def pyperplan_plan(scene):
-    task = problem_from_scene(scene).load()
-    plan = plan_by_decomposition(task, lambda t: greedy_best_first_search(t, hFFHeuristic(t)))
-    return task, [op.name for op in plan]
-
-
-def with_side_grasps(plan, boxes):
-    """The plan with the top grasps of ``boxes`` replaced by side grasps (the authors' recorded choice)."""
-    result = []
-    for name in plan:
-        verb, *args = name[1:-1].split()
-        if args[1] in boxes and verb in ("move-to-object-top", "grasp-top"):
-            verb = verb.replace("top", "side")
-        result.append(f"({' '.join([verb, *args])})")
-    return result
+from .helpers import pyperplan_plan, run_plan, with_side_grasps
 
 
 @pytest.fixture(scope="package")

@@ -7,9 +7,12 @@ import math
 
 import numpy as np
 import torch
+from pyperplan.heuristics.relaxation import hFFHeuristic
+from pyperplan.search import greedy_best_first_search
 
 from sydebo.kinematics import frame_pose
 from sydebo.query import BoxPlacement
+from sydebo.symbolic import plan_by_decomposition, problem_from_scene
 
 POSITION_TOL, ROTATION_TOL = 5e-3, 0.05
 
@@ -42,6 +45,24 @@ def pose_residual(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def segment(request, name):
     (found,) = [s for s in request.segments if s.name == name]
     return found
+
+
+def pyperplan_plan(scene):
+    """(the task, the plan pyperplan finds for it: greedy best-first with hFF, by decomposition)."""
+    task = problem_from_scene(scene).load()
+    plan = plan_by_decomposition(task, lambda t: greedy_best_first_search(t, hFFHeuristic(t)))
+    return task, [op.name for op in plan]
+
+
+def with_side_grasps(plan, boxes):
+    """The plan with the top grasps of ``boxes`` replaced by side grasps (the authors' recorded choice)."""
+    result = []
+    for name in plan:
+        verb, *args = name[1:-1].split()
+        if args[1] in boxes and verb in ("move-to-object-top", "grasp-top"):
+            verb = verb.replace("top", "side")
+        result.append(f"({' '.join([verb, *args])})")
+    return result
 
 
 def run_plan(query, actions):

@@ -15,22 +15,6 @@ from sydebo.sim.episodes import Episode, episode_grid, run_episode
 
 
 @pytest.fixture(scope="module")
-def upstream_scene():
-    """One box 0.9 m upstream on the belt: the plan waits about 14 s for it, so a belt 20 % fast brings it
-    about 9 cm early, far outside the gripper."""
-    from sydebo.scenes import generate_conveyor_scene
-
-    return generate_conveyor_scene(1, seed=0, first_y=-0.9)
-
-
-@pytest.fixture(scope="module")
-def upstream_plan(upstream_scene, robot):
-    from planned import quick_plan
-
-    return quick_plan(upstream_scene, robot)
-
-
-@pytest.fixture(scope="module")
 def fast_belt_runs(upstream_plan, upstream_scene):
     fast = Disturbance(belt_speed_scale=1.2)
     return {replan: execute(upstream_plan, upstream_scene, fast, replan=replan) for replan in (False, True)}

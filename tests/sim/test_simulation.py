@@ -11,7 +11,8 @@ from sydebo import sim  # noqa: E402
 from sydebo.kinematics import frame_pose  # noqa: E402
 from sydebo.trajectory import RunData  # noqa: E402
 
-from .helpers import Q_HOME, ROBOT_BASE, TABLE_TOP, planned_segment, robot_and_tables, small_scene  # noqa: E402
+from .helpers import (BELT_VELOCITY, Q_HOME, ROBOT_BASE, TABLE_TOP, belt_scene, planned_segment,  # noqa: E402
+                      robot_and_tables, small_scene)
 
 
 def test_stepping_a_plan_by_hand_is_track(robot, smooth_run):
@@ -109,3 +110,25 @@ def test_contacts_are_observed_as_they_happen(robot):
     log = simulation.contact_log()
     assert list(log.columns) == ["t", "geom_a", "geom_b", "depth", "force"] and len(log) > len(contacts)
     assert log["t"].min() > 0.0 and set(log["geom_b"]) == {"table_9"}
+
+
+def test_the_settled_state_gives_each_box_its_mean_velocity():
+    """After the settling time a box riding the belt moves at the belt's speed and a box resting on another
+    one rests: the velocities are the mean over the last `SETTLE_WINDOW` (a stacked box's contacts
+    chatter at 1 kHz)."""
+    riding = sim.Simulation(belt_scene(), q0=Q_HOME).settled_state(0.5)
+    np.testing.assert_allclose(riding.box_velocities["box_0"][:3], BELT_VELOCITY, atol=1e-4)
+    x, y, z = 0.0, -0.9, TABLE_TOP + 0.085
+    stacked = robot_and_tables(
+        {"name": "table_0", "role": "init", "centre": [x, y], "size": [0.3, 0.3], "top_z": TABLE_TOP},
+        boxes=[{"name": "box_0", "colour": "red", "size": [0.06, 0.06, 0.17], "position": [x, y, z]},
+               {"name": "box_1", "colour": "red", "size": [0.06, 0.06, 0.17], "position": [x + 0.1, y, z]}],
+        sorting={"red": ["table_0"], "black": []}, name="two_boxes")
+    simulation = sim.Simulation(stacked, q0=Q_HOME)
+    start = simulation.plant.boxes["box_1"]["qpos"]
+    simulation.data.qpos[start: start + 3] = (x, y, z + 0.17)  # put on top of box_0 (no scene file stacks boxes)
+    state = simulation.settled_state(1.0)
+    assert state.t == pytest.approx(1.0)
+    for name in ("box_0", "box_1"):
+        assert np.linalg.norm(state.box_velocities[name][:3]) < 1e-3
+    assert state.box_poses["box_1"][2] == pytest.approx(z + 0.17, abs=2e-3)  # still on top of box_0
