@@ -28,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 
 from sydebo.planner import PlannerConfig, plan
 from sydebo.records import load_plan, save_plan
 from sydebo.scenes import load_scene
 from sydebo.sim import SampleRanges
 from sydebo.sim.episodes import MODES, episode_grid, run_episodes
+from sydebo.threads import library_threads, set_library_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANNING_TIME = "planning_seconds.txt"  # beside a plan saved in --plans: its planning wall time
@@ -101,7 +101,7 @@ def main() -> None:
     parser.add_argument("--plans", type=Path, default=None, help="plan folders to reuse (or to save the plans in)")
     parser.add_argument("--out", type=Path, default=None, help="folder for the episode and replan tables")
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    set_library_threads(1)  # the default (sydebo.threads), stated; the episode workers follow it
     config = PlannerConfig.load(args.config)
     done_episodes, done_replans = _done(args.out)
     all_episodes, all_replans = [done_episodes], [done_replans]
@@ -123,7 +123,7 @@ def main() -> None:
     episodes = pd.concat([e for e in all_episodes if len(e)], ignore_index=True)
     replans = pd.concat([r for r in all_replans if len(r)], ignore_index=True) if any(len(r) for r in all_replans) \
         else pd.DataFrame(columns=["scene", "magnitude", "mode", "status", "latency"])
-    print(f"torch threads: {torch.get_num_threads()} per worker, {args.workers} workers; "
+    print(f"torch threads: {library_threads()} per worker, {args.workers} workers; "
           f"planner config {Path(args.config).name}; MuJoCo at 1 kHz")
     print(markdown(summarise(episodes, replans)))
 

@@ -22,6 +22,7 @@ import torch
 from sydebo.planner import PlannerConfig, plan
 from sydebo.records import save_plan
 from sydebo.scenes import load_scene
+from sydebo.threads import set_library_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {  # name: (scene, n_solutions, refine, target seconds, the authors' recorded seconds or None)
@@ -60,6 +61,7 @@ def main() -> None:
     parser.add_argument("--config", default=str(ROOT / "experiments/configs/planner_quick.yaml"))
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    set_library_threads(1)  # the default (sydebo.threads), stated
     torch.set_num_threads(1)
     config = PlannerConfig.load(args.config)
     print(f"config {Path(args.config).name}; torch {torch.__version__}, {torch.get_num_threads()} thread")

@@ -36,6 +36,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sydebo.robot import load_robot  # noqa: E402
+from sydebo.threads import set_library_threads  # noqa: E402
 from sydebo.to import DDPOptions, OCProblem, solve_ddp  # noqa: E402
 from sydebo.to.models import ArmModel  # noqa: E402
 from tests.to.oracles import crocoddyl_fddp, crocoddyl_reach  # noqa: E402
@@ -120,6 +121,7 @@ def main():
     parser.add_argument("--only-contact", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    set_library_threads(args.threads)  # the solvers run on the library's count (sydebo.threads)
     global CROCODDYL_THREADS
     CROCODDYL_THREADS = args.threads
     robot = load_robot("iiwa7")

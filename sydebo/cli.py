@@ -83,7 +83,6 @@ def cmd_plan(args: argparse.Namespace) -> int:
     scene, config = plan_inputs(args)
     writer = RunWriter(_run_folder(args.out, f"plan-{scene.name}"), overwrite=args.overwrite, scene=scene.name,
                        scene_data=scene_to_dict(scene), config=config.to_dict(), seed=args.seed)
-    torch.set_num_threads(1)  # the TO tensors are small: threads contend (docs/to.md)
     try:
         with writer, tqdm(desc=f"planning {scene.name}", unit=" expansions", file=sys.stderr,
                           dynamic_ncols=True) as bar:
@@ -173,7 +172,6 @@ def cmd_track(args: argparse.Namespace) -> int:
     from .sim import track_run
 
     config, disturbance, settings = track_inputs(args)
-    torch.set_num_threads(1)  # the reference's dynamics run on small tensors: threads contend (docs/sim.md)
     reports = track_run(args.run_dir, config=config, feedforward=settings, strict=not args.mcap_only,
                         disturbance=disturbance)
     first = next(iter(reports.values()))
@@ -227,7 +225,6 @@ def cmd_execute(args: argparse.Namespace) -> int:
     config, fixed = execute_inputs(args)
     folder = _episodes_folder(_run_folder(args.out, "execute"), args.overwrite, args.resume)
     source = Path(args.plan)
-    torch.set_num_threads(1)  # small tensors: threads contend (docs/to.md)
     if source.is_dir():
         the_plan = load_plan(source)
         scene = resolve_scene(the_plan, None)
@@ -424,11 +421,13 @@ def main(argv: list[str] | None = None) -> int:
     SIGINT and SIGTERM stop it with one line on stderr and the shell's status (130, 143)."""
     from .errors import SydeboError
     from .records import Interrupted, stop_on_signals
+    from .threads import library_thread_scope
 
     args = build_parser().parse_args(argv)
     with stop_on_signals():
         try:
-            return args.handler(args)
+            with library_thread_scope():  # every command on the library's thread count (sydebo.threads)
+                return args.handler(args)
         except Interrupted as stop:
             print(f"{args.command}: {stop}", file=sys.stderr)
             return stop.exit_status

@@ -6,9 +6,10 @@ Ray cluster), one run folder per point, resumable, collected into one pandas tab
          (objects, group_size, decompose, seed, scene_seed); each `Point` has a stable id (a hash of
          its parameters, the resolved planner settings and, for a scene file, the file's content)
       -> run_sweep(config, workers=2): every point not complete yet is planned by `run_point` in a
-         worker process (spawn, one torch thread) into ``OUT/runs/<name>/`` (``point.json``, the plan's
-         run folder streamed by a `sydebo.records.RunWriter` with its ``plan.json``, ``error.txt`` on an
-         exception) and marked complete by ``result.json`` (its table row), written atomically and last
+         worker process (spawn; the planner on one torch thread: `sydebo.threads`) into
+         ``OUT/runs/<name>/`` (``point.json``, the plan's run folder streamed by a
+         `sydebo.records.RunWriter` with its ``plan.json``, ``error.txt`` on an exception) and marked
+         complete by ``result.json`` (its table row), written atomically and last
       -> collect(config): ``OUT/table.parquet`` and ``OUT/table.csv``, one row per point, in point order
 
 A point that raises, or whose plan is not solved, is complete with its status and error recorded; it
@@ -290,14 +291,12 @@ def run_point(point: Point, run_dir: str | Path) -> dict[str, Any]:
     atomically, as ``run_dir/result.json``. The run file is opened before planning and the search
     streamed into it (`sydebo.records.RunWriter`). Exceptions are recorded (``status`` "error", the
     message in ``error``, the traceback in ``error.txt``), not raised; `sydebo.records.Interrupted`
-    passes through, the point left without ``result.json``. Sets torch to one thread (the worker's)."""
-    import torch
-
+    passes through, the point left without ``result.json``. The planner runs on the library's thread
+    count (`sydebo.threads`: one by default)."""
     from sydebo.planner import plan
     from sydebo.records import RunWriter
     from sydebo.scenes import scene_to_dict
 
-    torch.set_num_threads(1)
     run_dir = Path(run_dir)
     if run_dir.exists():
         shutil.rmtree(run_dir)

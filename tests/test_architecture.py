@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "sydebo"
 
 # Each layer may import its own modules and the layers before it, never one after it.
 LAYERS = (
-    ("model", ("errors", "config", "datafiles", "spatial", "robot", "dynamics", "kinematics", "ballistics",
+    ("model", ("errors", "config", "threads", "datafiles", "spatial", "robot", "dynamics", "kinematics", "ballistics",
                "trajectory")),
     ("scenes and symbolic", ("scenes", "symbolic", "playback")),
     ("collision", ("collision",)),

@@ -16,6 +16,7 @@ from ..scenes import Scene, scene_to_dict
 from ..search import Root, SearchResult, Solution, search_chain, search_subtask
 from ..symbolic import problem_from_scene
 from ..symbolic.errors import SymbolicError
+from ..threads import on_library_threads
 from .assembly import solution_segments
 from .config import PlannerConfig, resolve_to_modes
 from .pieces import Payloads, Stage2Blocks
@@ -28,6 +29,7 @@ SEARCH_STATS = ("nodes_expanded", "nodes_generated", "edges_pruned", "dead_ends"
                 "refinement_failures", "lookahead_states")
 
 
+@on_library_threads
 def plan(scene: Scene, n_solutions: int = 1, decompose: bool = True, seed: int = 0,
          config: PlannerConfig | None = None, robot: RobotModel | None = None,
          progress: ProgressFn | None = None) -> "Plan | list[Plan]":

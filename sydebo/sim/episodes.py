@@ -3,8 +3,8 @@
 An episode is (magnitude, mode, seed): its world is `Disturbance.sample` at the magnitude from the
 seed (within `SampleRanges`), the same world for both modes, and the executor's sensor noise is seeded
 by it too, so an episode is reproduced by its three numbers. `run_episodes` runs a grid of them, in
-worker processes when asked (each on one torch thread: the planner's small tensors contend for
-threads), and returns one row per episode (`episode_row`) and one per replan.
+worker processes when asked (each on the library's torch thread count, `sydebo.threads`: one by
+default), and returns one row per episode (`episode_row`) and one per replan.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def run_episodes(plan, scene, episodes: list[Episode], ranges: SampleRanges = Sa
             _collect(row, table, rows, replans, progress)
     else:
         context = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked torch threads
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_one_thread) as pool:
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
             for future in concurrent.futures.as_completed([pool.submit(_episode_job, job) for job in jobs]):
                 _collect(*future.result(), rows, replans, progress)
     table = pd.DataFrame(rows).sort_values("episode", kind="stable").reset_index(drop=True) if rows else pd.DataFrame()
@@ -79,12 +79,6 @@ def _collect(row, table, rows, replans, progress) -> None:
         replans.append(table)
     if progress is not None:
         progress(row)
-
-
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def _episode_job(job) -> tuple[dict, pd.DataFrame]:

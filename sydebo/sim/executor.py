@@ -59,6 +59,7 @@ from ..config import setting, validate
 from ..planner.stage2 import CLEARANCE_TOLERANCE
 from ..robot import load_robot
 from ..symbolic import fact_arguments, fact_predicate
+from ..threads import on_library_threads
 from ..trajectory import RunData, Segment, as_rundata
 from .belief import Belief
 from .disturbance import BoxObserver, Disturbance, SampleRanges
@@ -600,6 +601,7 @@ class _Executor:
                              "actions_replaced": int(replaced), "status": status})
 
 
+@on_library_threads
 def execute(plan, scene=None, disturbance: Disturbance | None = None, replan: bool = True,
             config: ExecutionConfig = ExecutionConfig()) -> ExecutionReport:
     """Execute ``plan`` (a planner `Plan` or a run folder's `RunData`) on MuJoCo in the world

@@ -34,6 +34,7 @@ import pandas as pd
 import torch
 
 from ..robot import RobotModel, load_robot
+from ..threads import on_library_threads
 from ..trajectory import CARRYING, RunData, as_rundata
 from .disturbance import Disturbance
 from .errors import SimError
@@ -175,6 +176,7 @@ def _world_from_base(sim: SimModel, points: np.ndarray) -> np.ndarray:
     return points @ rotation.T + sim.base_position
 
 
+@on_library_threads
 def track(plan_or_rundata: Any, feedforward: bool = True, scene=None, config: SimConfig = SimConfig(),
           disturbance: Disturbance | None = None) -> TrackingReport:
     """Execute a plan (`RunData` or the planner's ``Plan``) on the MuJoCo plant; see the module docstring.

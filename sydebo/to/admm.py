@@ -38,6 +38,7 @@ import torch
 
 from ..config import setting, validate
 from ..errors import ConfigError
+from ..threads import on_library_threads
 from .blocks import ProjectionBlock, default_blocks
 from .costs import Proximal
 from .ddp import DDPOptions, initial_guess, run_ddp, solve_ddp, take_model
@@ -165,6 +166,7 @@ def _knot_norms(t):
     return t.norm(dim=-1).sum(-1)  # [B, K, k] -> [B]
 
 
+@on_library_threads
 def solve_admm(problem: OCProblem, blocks: list[ProjectionBlock] | None = None, options: ADMMOptions | None = None, *,
                warm_start: TOResult | None = None, x_init=None, u_init=None, x_bar_init=None, u_bar_init=None,
                duals_init: dict[str, torch.Tensor] | None = None, rho_init: dict[str, torch.Tensor] | None = None,

@@ -42,6 +42,7 @@ import torch
 
 from ..config import setting, validate
 from ..errors import ConfigError
+from ..threads import on_library_threads
 from .costs import QuadraticCost
 from .problem import OCProblem
 from .result import CONVERGED, DIVERGED, MAX_ITERATIONS, RUNNING, TOResult, status_names
@@ -381,6 +382,7 @@ def finish_result(problem: OCProblem, model, core: _Core, history, opts: DDPOpti
                     timings=timings)
 
 
+@on_library_threads
 def solve_ddp(problem: OCProblem, options: DDPOptions | None = None, *, x_init=None, u_init=None,
               warm_start: TOResult | None = None, reg_init=None) -> TOResult:
     """Solve the B problems of ``problem`` (J of its docstring, no constraint sets) by batched DDP.
