@@ -4,7 +4,7 @@
 thousand -- and torch's intra-op threads do not pay on them: on the project's 2-core machine, idle,
 torch's default of two threads ran ``forward_dynamics`` 1.2-1.5x and ``rk4_jacobians`` 1.1-1.3x slower
 than one thread at B = 64 to 8192, and batched DDP 1.12x slower at B = 1 and 8 % faster at B = 64
-(docs/benchmarks.md, "Threads"; more so with other work on the other core). So the
+(docs/benchmarks.md, "Threads"), while two processes of one thread each use both cores. So the
 solvers (`sydebo.to.solve_ddp`, `solve_admm`), the planner (`sydebo.planner.plan`), the executor and
 the tracker (`sydebo.sim.execute`, `track`) and the command line run on **one thread** by default;
 both cores are used by running independent work in processes (the sweep's and the episodes'
@@ -15,8 +15,8 @@ touching torch's settings, and code that uses torch for other work keeps its own
 **Override.** ``SYDEBO_NUM_THREADS`` in the environment (read once, at the first call: a whole
 number >= 1, or ``torch`` to leave torch's setting alone), or `set_library_threads` (a number, or
 None for torch's setting) in a program, which worker processes started after it follow too;
-`library_threads()` says what is in force. Large batches on a
-many-core machine may gain from more (``benchmarks/bench_dynamics.py --threads``).
+`library_threads()` says what is in force. Large batches on a many-core machine may gain from more:
+``benchmarks/bench_threads.py`` measures it.
 """
 
 from __future__ import annotations
