@@ -219,7 +219,10 @@ class _Context:
         return self.error(message, source=self.source, line=line, key=key or None, expected=expected, got=got)
 
 
-def _build(cls, data: Any, ctx: _Context, path: str, line: int | None = None):
+def _build(cls, data: Any, ctx: _Context, path: str, line: int | None = None, base: Any = None):
+    """``cls`` from the mapping ``data``; a key it leaves out keeps ``base``'s value (an instance of
+    ``cls``), else the field's default. A nested section given in part overrides only its keys: the rest
+    keep the field's own default instance (``admm.ddp`` keeps ADMM's one-step DDP, not `DDPOptions()`)."""
     line = line or _first_line(data)
     if not isinstance(data, Mapping):
         raise ctx.fail(path, line, f"a mapping of {cls.__name__} settings", data)
@@ -233,9 +236,16 @@ def _build(cls, data: Any, ctx: _Context, path: str, line: int | None = None):
     values = {}
     for name, field in fields.items():
         key = f"{path}.{name}" if path else name
+        inherited = getattr(base, name) if base is not None else field.default
         if name not in data:
-            if field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
+            if base is not None:
+                values[name] = inherited
+            elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
                 raise ctx.fail(key, line, message="missing (required)")
+            continue
+        if dataclasses.is_dataclass(hints[name]) and dataclasses.is_dataclass(inherited) \
+                and isinstance(data[name], Mapping):
+            values[name] = _build(hints[name], data[name], ctx, key, _line(data, name) or line, base=inherited)
             continue
         values[name] = _checked(hints[name], field.metadata.get("check"), data[name], ctx, key, _line(data, name) or line)
     try:

@@ -126,6 +126,10 @@ class Interrupted(BaseException):
         return 128 + self.signum
 
 
+# The signals that came while a run file's header was being written (`_hold_signals`), or None.
+_held_signals: list[tuple[int, tuple[int, ...]]] | None = None
+
+
 @contextlib.contextmanager
 def stop_on_signals(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
     """Within the block, the first of ``signals`` raises `Interrupted` in the main thread; later ones are
@@ -137,8 +141,10 @@ def stop_on_signals(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
         return
 
     def interrupt(signum, frame):
-        for number in signals:
-            signal.signal(number, signal.SIG_IGN)
+        if _held_signals is not None:  # raised once the run file's header is whole (`_release_signals`)
+            _held_signals.append((signum, signals))
+            return
+        _ignore(signals)
         raise Interrupted(signum)
 
     previous = {number: signal.signal(number, interrupt) for number in signals}
@@ -147,6 +153,40 @@ def stop_on_signals(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
     finally:
         for number, handler in previous.items():
             signal.signal(number, handler)
+
+
+def _ignore(signals: Iterable[int]) -> None:
+    for number in signals:
+        signal.signal(number, signal.SIG_IGN)
+
+
+class _HeldSignals:
+    """Holds the signals `stop_on_signals` handles from its creation (unless they are held already) until
+    `release`, which raises the first that came meanwhile as `Interrupted`, or `drop` (an error ends the
+    work anyway: what came is forgotten)."""
+
+    def __init__(self):
+        global _held_signals
+        self.active = _held_signals is None
+        if self.active:
+            _held_signals = []
+
+    def _end(self) -> list[tuple[int, tuple[int, ...]]]:
+        global _held_signals
+        came = _held_signals if self.active and _held_signals else []
+        if self.active:
+            _held_signals, self.active = None, False
+        return came
+
+    def release(self) -> None:
+        came = self._end()
+        if came:
+            signum, signals = came[0]
+            _ignore(signals)
+            raise Interrupted(signum)
+
+    def drop(self) -> None:
+        self._end()
 
 
 # ------------------------------------------------------------------------------------------------
@@ -338,19 +378,8 @@ class RunWriter:
     def __init__(self, directory: str | Path, *, scene: str = "", scene_data: dict | None = None,
                  config: dict | None = None, seed: int | None = None, metadata: dict | None = None,
                  overwrite: bool = False, record_config: RecordConfig = RecordConfig()):
-        from mcap.writer import CompressionType, Writer
-
         self.directory = Path(directory)
         self.record_config = record_config
-        self.write_dir = _open_run_folder(self.directory, overwrite)
-        try:
-            self._file = open(self.write_dir / MCAP_FILE, "wb")
-        except OSError as error:
-            self._discard_write_dir()
-            raise RunRecordError(f"cannot write {self.directory / MCAP_FILE}: {error.strerror or error}") from None
-        compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        self._writer = Writer(self._file, chunk_size=record_config.chunk_size,
-                              compression=compression[record_config.compression])
         self._start = time.time()
         self._start_monotonic = time.monotonic()
         self._last_flush = self._start_monotonic
@@ -363,11 +392,21 @@ class RunWriter:
         self.scene, self.scene_data, self.seed = scene, scene_data, seed
         self.config = dict(config or {})
         self.metadata = dict(metadata or {})  # written when the run closes: it may grow while the run goes on
-        self._writer.start(profile="", library=f"sydebo {_version('sydebo')} / mcap {_version('mcap')}")
-        started = _dt.datetime.fromtimestamp(self._start, _dt.timezone.utc).isoformat()
-        self._writer.add_metadata("sydebo.run", {"format": FORMAT_NAME, "schema_version": str(SCHEMA_VERSION),
-                                                 "started": started, "scene": str(scene),
-                                                 "seed": "" if seed is None else str(int(seed))})
+        self.write_dir = _open_run_folder(self.directory, overwrite)
+        # a signal between creating the file and writing its header would leave an empty file, which no
+        # reader takes for a run: it is held until the header is written, then closes the run as interrupted
+        held = _HeldSignals()
+        try:
+            self._file = open(self.write_dir / MCAP_FILE, "wb")
+        except OSError as error:
+            self._discard_write_dir()
+            held.release()
+            raise RunRecordError(f"cannot write {self.directory / MCAP_FILE}: {error.strerror or error}") from None
+        try:
+            self._start_file()
+        except BaseException:
+            held.drop()
+            raise
         try:  # from here on the file is a run: an interrupt or an error closes it as one
             self._channels = {}
             for topic, (schema_name, schema) in TOPICS.items():
@@ -379,9 +418,24 @@ class RunWriter:
             self._writer.add_metadata("versions", package_versions())
             self._writer.add_metadata("git", git_revision())
             self.flush()
+            held.release()
         except BaseException as error:
+            held.drop()
             self.__exit__(type(error), error, None)
             raise
+
+    def _start_file(self) -> None:
+        """The MCAP writer on the open file, its header and the run's identity."""
+        from mcap.writer import CompressionType, Writer
+
+        compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        self._writer = Writer(self._file, chunk_size=self.record_config.chunk_size,
+                              compression=compression[self.record_config.compression])
+        self._writer.start(profile="", library=f"sydebo {_version('sydebo')} / mcap {_version('mcap')}")
+        started = _dt.datetime.fromtimestamp(self._start, _dt.timezone.utc).isoformat()
+        self._writer.add_metadata("sydebo.run", {"format": FORMAT_NAME, "schema_version": str(SCHEMA_VERSION),
+                                                 "started": started, "scene": str(self.scene),
+                                                 "seed": "" if self.seed is None else str(int(self.seed))})
 
     # -- context manager --------------------------------------------------------------------
     def __enter__(self) -> "RunWriter":

@@ -341,6 +341,29 @@ def test_interrupted_run_says_what_it_holds(tmp_path, run_data):
     assert Interrupted(signal.SIGINT).exit_status == 130 and Interrupted(signal.SIGTERM).exit_status == 143
 
 
+def test_a_signal_while_the_run_file_opens_closes_it_as_an_interrupted_run(tmp_path, monkeypatch):
+    """SIGTERM arriving after the file is created and before its header is on disk (here: while the
+    package versions for the header are looked up) is held until the header is written, then closes the run
+    as interrupted: the file is a readable run, not an empty one."""
+    version = records._version
+
+    def signalled_while_looking_up(name):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return version(name)
+
+    monkeypatch.setattr(records, "_version", signalled_while_looking_up)
+    directory = tmp_path / "opened"
+    with records.stop_on_signals(), pytest.raises(Interrupted, match="SIGTERM"):
+        RunWriter(directory, scene="clutter", record_config=NO_HTML)
+    with pytest.warns(IncompleteRunWarning, match="interrupted"):
+        record = load_run(directory)
+    assert not record.complete and record.reason == "interrupted" and record.metadata["sydebo.run"]["scene"] == "clutter"
+    assert records._held_signals is None  # nothing is held any more: a later signal interrupts at once
+    with records.stop_on_signals(), pytest.raises(Interrupted):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1.0)
+
+
 def test_overwrite_replaces_the_whole_run(tmp_path, run_data):
     """The new run is written beside the old one and takes its place whole when it closes, also when it is
     interrupted: no file of the old run is left."""

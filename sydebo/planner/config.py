@@ -20,6 +20,9 @@ STAND_IN_MODES = {"free": "free", "hold": "free", "push": "free", "throw": "free
 # Interactions that stage 2 solves in their own contact mode of `sydebo.to.contact`. Hold and throw stay
 # arm-only there, with the held box merged into the arm (`sydebo.planner.stage2`).
 STAGE2_CONTACT_MODES = ("push",)
+# Stage 2's ADMM cap: at the paper's discretisation (dt 0.01 in clutter: five times the quick config's
+# knots) ADMMOptions' 200 ended a clutter transit unconverged and the plan failed.
+STAGE2_ADMM_ITERATIONS = 1000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,7 +31,7 @@ class PlannerConfig:
 
     ``search``: the multi-stage search (budgets, look-ahead, α, action preferences; `SearchConfig`).
     ``ddp``: stage 1's batched DDP (`DDPOptions`). ``admm``: stage 2's DDP-ADMM (`ADMMOptions`; its
-    ``ddp``/``stage1`` entries are nested mappings). ``refine``: run stage 2 (off: plans keep stage-1
+    ``ddp``/``stage1`` entries are nested mappings), capped at `STAGE2_ADMM_ITERATIONS`. ``refine``: run stage 2 (off: plans keep stage-1
     trajectories, whose segments start at the query's nominal states, so they are not continuous to
     1e-9). ``query``: a query config name or path (None: the scene scenario's built-in one).
     ``dt`` / ``knots_per_segment``: override the query's discretisation (quick runs: dt 0.05).
@@ -38,7 +41,7 @@ class PlannerConfig:
 
     search: SearchConfig = SearchConfig()
     ddp: DDPOptions = DDPOptions()
-    admm: ADMMOptions = ADMMOptions()
+    admm: ADMMOptions = ADMMOptions(max_iterations=STAGE2_ADMM_ITERATIONS)
     push_admm_iterations: int = setting("at_least_one", default=1000)
     refine: bool = True
     query: str | None = None

@@ -4,6 +4,7 @@ import pytest
 
 from sydebo.errors import ConfigError
 from sydebo.planner import PlannerConfig, resolve_to_modes
+from sydebo.to import ADMMOptions, DDPOptions
 
 
 def test_config_from_yaml_mapping():
@@ -12,6 +13,10 @@ def test_config_from_yaml_mapping():
     assert config.search.node_budget == 10 and config.ddp.max_iterations == 5
     assert config.admm.eps_abs == 1e-5 and config.admm.ddp.max_iterations == 2
     assert PlannerConfig.from_dict(config.to_dict()) == config
+    # a section given in part keeps the rest of the field's own default: the planner's ADMM cap (not
+    # ADMMOptions' 200) and ADMM's one-step inner DDP and its tolerances (not DDPOptions' defaults)
+    assert config.admm.max_iterations == PlannerConfig().admm.max_iterations == 1000
+    assert config.admm.ddp.tol_fun == ADMMOptions().ddp.tol_fun != DDPOptions().tol_fun
     with pytest.raises(ConfigError, match=r"dtt: unknown key \['dtt'\]"):
         PlannerConfig.from_dict({"dtt": 0.05})
     with pytest.raises(ConfigError, match=r"ddp.iterations: unknown key"):
