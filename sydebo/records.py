@@ -126,7 +126,7 @@ class Interrupted(BaseException):
         return 128 + self.signum
 
 
-# The signals that came while a run file's header was being written (`_hold_signals`), or None.
+# The signals that came while a run file's header was being written (`_HeldSignals`), or None.
 _held_signals: list[tuple[int, tuple[int, ...]]] | None = None
 
 
@@ -141,7 +141,7 @@ def stop_on_signals(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)):
         return
 
     def interrupt(signum, frame):
-        if _held_signals is not None:  # raised once the run file's header is whole (`_release_signals`)
+        if _held_signals is not None:  # raised once the run file's header is whole (`_HeldSignals.release`)
             _held_signals.append((signum, signals))
             return
         _ignore(signals)

@@ -357,7 +357,8 @@ def test_a_signal_while_the_run_file_opens_closes_it_as_an_interrupted_run(tmp_p
         RunWriter(directory, scene="clutter", record_config=NO_HTML)
     with pytest.warns(IncompleteRunWarning, match="interrupted"):
         record = load_run(directory)
-    assert not record.complete and record.reason == "interrupted" and record.metadata["sydebo.run"]["scene"] == "clutter"
+    assert not record.complete and record.reason == "interrupted"
+    assert record.metadata["sydebo.run"]["scene"] == "clutter"
     assert records._held_signals is None  # nothing is held any more: a later signal interrupts at once
     with records.stop_on_signals(), pytest.raises(Interrupted):
         os.kill(os.getpid(), signal.SIGTERM)

@@ -31,9 +31,9 @@ class PlannerConfig:
 
     ``search``: the multi-stage search (budgets, look-ahead, α, action preferences; `SearchConfig`).
     ``ddp``: stage 1's batched DDP (`DDPOptions`). ``admm``: stage 2's DDP-ADMM (`ADMMOptions`; its
-    ``ddp``/``stage1`` entries are nested mappings), capped at `STAGE2_ADMM_ITERATIONS`. ``refine``: run stage 2 (off: plans keep stage-1
-    trajectories, whose segments start at the query's nominal states, so they are not continuous to
-    1e-9). ``query``: a query config name or path (None: the scene scenario's built-in one).
+    ``ddp``/``stage1`` entries are nested mappings), capped at `STAGE2_ADMM_ITERATIONS`. ``refine``: run
+    stage 2 (off: plans keep stage-1 trajectories, whose segments start at the query's nominal states, so
+    they are not continuous to 1e-9). ``query``: a query config name or path (None: the scene scenario's built-in one).
     ``dt`` / ``knots_per_segment``: override the query's discretisation (quick runs: dt 0.05).
     ``push_admm_iterations``: stage 2's ADMM iteration cap for push strokes (the rest of ``admm``
     applies): the contact force converges more slowly than free motion (docs/planner.md).

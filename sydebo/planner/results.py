@@ -98,6 +98,7 @@ class Telemetry:
     events: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     counts: dict[str, int] = dataclasses.field(default_factory=lambda: {
         "stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
+        "stage1_unconverged_edges": 0, "stage1_unconverged_segments": 0,
         "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0, "stage2_cubic_restarts": 0})
     times: dict[str, float] = dataclasses.field(default_factory=lambda: {"query": 0.0, "stage1_ddp": 0.0,
                                                                           "stage2_admm": 0.0})

@@ -63,6 +63,10 @@ def _answers(requests, solved, telemetry: Telemetry) -> list[EdgeCost]:
             telemetry.counts["stage1_diverged"] += 1
             answers.append(EdgeCost.infeasible(f"{request.action.name}: stage-1 DDP diverged on segment(s) {diverged}"))
             continue
+        unconverged = sum(p.status == "max_iterations" for p in pieces)
+        if unconverged:  # ranked all the same, on the cost DDP reached by its cap (docs/planner.md)
+            telemetry.counts["stage1_unconverged_edges"] += 1
+            telemetry.counts["stage1_unconverged_segments"] += unconverged
         edge = EdgeSolution(request, pieces, stage=1)
         answers.append(EdgeCost.feasible(edge.cost, edge, (request.world, request.robot)))
     return answers

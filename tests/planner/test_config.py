@@ -1,9 +1,11 @@
 """Planner settings (YAML mapping round trip, clear errors) and the optimiser mode per interaction and stage."""
 
+import dataclasses
+
 import pytest
 
 from sydebo.errors import ConfigError
-from sydebo.planner import PlannerConfig, resolve_to_modes
+from sydebo.planner import PlannerConfig, plan, resolve_to_modes
 from sydebo.to import ADMMOptions, DDPOptions
 
 
@@ -48,3 +50,20 @@ def test_plan_metadata_statistics_and_modes(refined, robot):
     assert [e["kind"] for e in refined.search_events].count("expand") == stats["nodes_expanded"]
     assert refined.subtasks[0]["goals"] == ["(on box_0 table_1)"] and refined.subtasks[0]["actions"] == refined.actions
     assert "total cost" in refined.action_table() and refined.actions[3] in refined.action_table()
+
+
+def test_edges_ranked_on_an_unconverged_stage_1_are_counted(two_box_scene, robot):
+    """With stage-1 DDP stopped after one iteration its edges are still ranked (their J an estimate):
+    the plan says how many, at least as many as its own actions whose stage-1 pieces ended at the cap."""
+    from planned import QUICK_CONFIG
+
+    config = PlannerConfig.load(QUICK_CONFIG)
+    config = dataclasses.replace(config, ddp=dataclasses.replace(config.ddp, max_iterations=1), refine=False)
+    result = plan(two_box_scene, config=config, robot=robot)
+    assert result.solved, result.explain()
+    capped = [s for s in result.segments if any(p["status"] == "max_iterations" for p in s.info["pieces"])]
+    pieces = sum(p["status"] == "max_iterations" for s in capped for p in s.info["pieces"])
+    stats = result.stats
+    assert capped and stats["stage1_unconverged_edges"] >= len(capped)
+    assert stats["stage1_unconverged_segments"] >= max(pieces, stats["stage1_unconverged_edges"])
+    assert stats["stage1_unconverged_segments"] <= stats["stage1_problems"]

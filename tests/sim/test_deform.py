@@ -14,7 +14,8 @@ from sydebo.spatial import yaw_pose
 
 def _tcp(robot, scene, q):
     with torch.no_grad():
-        return yaw_pose(scene.robot.position, scene.robot.yaw) @ frame_pose(robot, torch.from_numpy(q), robot.tcp_frame).numpy()
+        base = yaw_pose(scene.robot.position, scene.robot.yaw)
+        return base @ frame_pose(robot, torch.from_numpy(q), robot.tcp_frame).numpy()
 
 
 @pytest.mark.parametrize("shift", [(0.0, 0.15, 0.0), (0.02, 0.05, 0.0), (-0.02, 0.0, 0.0)])
