@@ -36,7 +36,7 @@ from ..spatial import yaw_pose
 from ..trajectory import Segment
 
 MIN_RAMP = 0.3  # s: the shortest time a bend may take to reach the new grasp pose
-IK_ITERATIONS = 400  # a grasp 10-15 cm off needs 150-300 steps to 0.1 mm
+IK_ITERATIONS = 400  # IK's default 100 left the conveyor's box_2 side grasp, moved 9 cm along the belt, 6.4 mm short
 
 
 def _quintic(s: np.ndarray):
