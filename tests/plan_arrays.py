@@ -53,12 +53,9 @@ def differences(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> list[str]
 
 
 def main(out: str) -> None:
-    import torch
-
     from sydebo.planner import PlannerConfig, plan
     from sydebo.scenes import generate_clutter_scene
 
-    torch.set_num_threads(1)
     result = plan(generate_clutter_scene(2, seed=0, group_size=2), config=PlannerConfig.load(QUICK_CONFIG))
     np.savez(out, **plan_arrays(result))
 

@@ -473,8 +473,6 @@ def two_subtasks():
 def _plan_into(writer, scene, config, stop_after: str | None = None):
     """Plan ``scene`` streaming into ``writer``; ``stop_after``: an event kind after which the run is
     interrupted (as a signal would, `Interrupted` raised where the planner is)."""
-    import torch
-
     from sydebo.planner import plan
 
     def progress(kind, data):
@@ -482,12 +480,7 @@ def _plan_into(writer, scene, config, stop_after: str | None = None):
         if kind == stop_after:
             raise Interrupted(signal.SIGINT)
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return plan(scene, config=config, progress=progress)
-    finally:
-        torch.set_num_threads(threads)
+    return plan(scene, config=config, progress=progress)
 
 
 def _writer_for(directory, scene, config):

@@ -5,7 +5,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
 from sydebo.planner import PlannerConfig, plan
 from sydebo.scenes import generate_conveyor_scene, load_scene
@@ -118,7 +117,6 @@ def test_real_clutter_refined(robot, pin_model, pin_data):
     """The paper's clutter scene with stage 2 (planner_quick.yaml, about 2 min on 2 cores): 24 actions,
     both red boxes on the goal table and the four black ones on the free table, every segment dynamically
     consistent, inside the limits and continuous."""
-    torch.set_num_threads(1)
     scene = load_scene("clutter")
     result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
     assert result.solved, result.explain()
@@ -135,7 +133,6 @@ def test_real_conveyor_refined(robot, pin_model, pin_data):
     """The paper's conveyor scene with stage 2 (planner_quick.yaml, 2-4 min on 2 cores): all 9 boxes to their
     bins (box_0 and box_7 thrown, box_4 pushed), each belt box grasped where the belt has carried it by
     then, thrown boxes landing in bin_3 by an independent ballistic integration of the refined release."""
-    torch.set_num_threads(1)
     scene = load_scene("conveyor")
     result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
     assert result.solved, result.explain()
@@ -183,7 +180,6 @@ def test_real_clutter_eight_solutions(robot):
 
 def test_small_conveyor_throw_lands_in_the_far_bin(robot):
     """One red belt box, refined (about 25 s): grasped on the belt, thrown into bin_3."""
-    torch.set_num_threads(1)
     scene = generate_conveyor_scene(1, seed=0)
     result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
     assert result.solved, result.explain()

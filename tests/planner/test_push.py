@@ -9,7 +9,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
 from sydebo.planner import PlannerConfig, plan, resolve_to_modes
 from sydebo.query.geometry import base_pose
@@ -31,7 +30,6 @@ def scene():
 
 @pytest.fixture(scope="module")
 def pushed(scene, robot):
-    torch.set_num_threads(1)
     result = plan(scene, config=PlannerConfig.load(QUICK_YAML), robot=robot)
     assert result.solved, result.explain()
     assert result.actions == [f"(move-to-push iiwa {BOX} bin_0 belt)", f"(push iiwa {BOX} bin_0)"]

@@ -2,7 +2,6 @@
 move, the contact windows; a gripper grazing a table; the two-box plan executed on MuJoCo."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -18,7 +17,6 @@ from sydebo.trajectory import RunData, Segment  # noqa: E402
 
 from .helpers import ROBOT_BASE, TABLE_TOP, robot_and_tables  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
 RED = (0.06, 0.06, 0.17)
 STILL = np.zeros(6)
 
@@ -186,19 +184,6 @@ def test_a_gripper_sweeping_through_a_table_is_an_unintended_contact(robot, smoo
 # ------------------------------------------------------------------------------------------------
 # A real plan
 # ------------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def two_box_plan(robot):
-    from sydebo.planner import PlannerConfig, plan
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    config = PlannerConfig.load(REPO / "experiments" / "configs" / "planner_quick.yaml")
-    result = plan(generate_clutter_scene(2, seed=0, group_size=2), config=config, robot=robot)
-    torch.set_num_threads(threads)
-    assert result.solved, result.explain()
-    return result
-
-
 def test_two_box_plan_succeeds_on_mujoco(two_box_plan):
     report = sim.track(two_box_plan)
     outcome = report.outcome
