@@ -38,7 +38,7 @@ from sydebo.threads import library_threads, set_library_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANNING_TIME = "planning_seconds.txt"  # beside a plan saved in --plans: its planning wall time
-FULL_REPLANS = ("replanned", "retried", "failed")  # corrections that ran the planner (not a retiming or a bend)
+FULL_REPLANS = ("replanned", "retried", "resequenced", "failed")  # corrections that ran the planner (not a retiming or a bend)
 SCENE_RANGES = {"conveyor": SampleRanges(), "clutter": SampleRanges(box_shift=0.01)}
 
 

@@ -30,7 +30,13 @@ running steadily: `Belief.belt_settled`). When the prediction is off by more tha
 * **retry** -- when a grasp misses (the simulator welds no box: the gripper's centre was not inside
   it), the symbolic situation has changed: the box is still where it stood and the gripper is empty.
   The box's actions are planned again from the observed state at once: approach, grasp and the rest
-  of its episode, then the plan continues.
+  of its episode, then the plan continues;
+* **resequence** -- a box that waits on a surface is seen elsewhere for a while (knocked off the belt
+  or a table, tipped over, into a bin), or a grasp missed a box no longer where its approach left it:
+  the symbolic search runs again from the observed state (`sydebo.sim.situation`: unreachable goals
+  reported, the actions of a box left with no goal dropped, subtasks whose planned actions no longer
+  apply searched again), and what changed is planned from the next rest point, with the kept box
+  episodes after it until the new motion joins the rest of the plan (`Replanner.join`).
 
 **Latency.** Corrections run in simulated time: the wall-clock time each takes is charged to the
 simulation, and the arm carries on with the schedule it has until a correction takes effect; no new
@@ -67,7 +73,8 @@ from .errors import SimError
 from .outcome import Outcome, evaluate_outcome
 from .plant import FINGERTIPS, SimConfig
 from .deform import Deformer
-from .replan import Replanner
+from .replan import Replanned, Replanner
+from .situation import PlaceChange, SymbolicSituation
 from .simulation import Simulation
 from .tracking import resolve_scene, _world_from_base, hold_end, reference
 
@@ -212,9 +219,11 @@ class _Schedule:
             self.shift_after(index - (knot == 0), duration)
 
     def splice(self, t_h: float, first: int, last: int, new: tuple[Segment, ...]) -> float:
-        """Replace plan actions ``first`` .. ``last`` from ``t_h`` on by ``new``; later segments move by
-        the change of the end time. Returns the boundary's jump in q (rad) toward the next segment."""
-        keep, keep_actions, old_end, after = [], [], None, []
+        """Replace plan actions ``first`` .. ``last`` from ``t_h`` on by ``new`` (one segment per action:
+        as many as replaced, or another number after a symbolic replan); later segments move by the
+        change of the end time and their actions' indices by the change of count. Returns the
+        boundary's jump in q (rad) toward the next segment."""
+        keep, keep_actions, old_end, after = [], [], t_h, []
         for segment, action in zip(self.segments, self.actions):
             if first <= action <= last:
                 old_end = segment.t_end
@@ -226,12 +235,17 @@ class _Schedule:
             else:
                 keep.append(segment)
                 keep_actions.append(action)
-        delta = new[-1].t_end - old_end
+        delta = new[-1].t_end - old_end if new else t_h - old_end
+        moved = len(new) - (last - first + 1)
         self.segments = keep + list(new) + [_shifted(s, delta) for s, _ in after]
-        self.actions = keep_actions + list(range(first, last + 1)) + [a for _, a in after]
-        if after:
+        self.actions = keep_actions + list(range(first, first + len(new))) + [a + moved for _, a in after]
+        if after and new:
             return float(np.abs(new[-1].q[-1] - after[0][0].q[0]).max())
         return 0.0
+
+    def first_segment(self, action: int) -> int:
+        """The schedule index of plan action ``action``'s first segment."""
+        return self.actions.index(action)
 
 
 def _shifted(segment: Segment, delta: float) -> Segment:
@@ -299,6 +313,21 @@ def _retimed(segment: Segment, piece_name: str, delta: float, now: float) -> tup
 # ------------------------------------------------------------------------------------------------
 # The executor
 # ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class _Pending:
+    """A replan waiting for its hand-over ``t_h``: ``segments`` in place of plan actions ``first`` ..
+    ``last``; after a symbolic replan also the new ``actions``, the states ``before`` them and the place
+    ``changes`` they answer."""
+
+    t_h: float
+    first: int
+    last: int
+    segments: tuple[Segment, ...]
+    actions: tuple[str, ...] | None = None
+    before: tuple = ()
+    changes: tuple[PlaceChange, ...] = ()
+
+
 class _Executor:
     """One execution: the simulation, the schedule, the sensor, the belief and the replanner."""
 
@@ -315,9 +344,12 @@ class _Executor:
         self.observer = BoxObserver(disturbance, np.random.default_rng(config.observation_seed))
         self.belief = Belief(scene, config.belief_window)
         self.replanner = Replanner(plan, scene, self.robot, seed=self.run.seed or 0) if replan else None
+        self.situation = SymbolicSituation(scene) if replan else None
+        if self.situation is not None:  # refuses a plan whose actions do not replay in the scene's task
+            self.situation.state(self.replanner.actions, len(self.replanner.actions))
         self.deformer = Deformer(self.robot, scene)
         self.replans: list[dict[str, Any]] = []
-        self.pending: tuple | None = None  # (t_h, first, last, new segments)
+        self.pending: _Pending | None = None  # a replan waiting for its hand-over
         self.settled_events: set[tuple[int, str]] = set()  # (plan action, box) events given up on
         self._references: dict[int, Any] = {}
         self.slowest = 0.0  # s: the slowest replan so far
@@ -376,15 +408,15 @@ class _Executor:
         return None
 
     def decide(self, t: float) -> None:
-        if t < self.busy_until:
+        if t < self.busy_until or self._watch_symbols(t):
             return
         event = self.next_event(t)
         if event is None:
             return
         index, box, t_event, expected = event
         action = self.schedule.actions[index]
-        if (action, box) in self.settled_events or not self.belief.seen(box):
-            return
+        if (action, box) in self.settled_events or not self.belief.seen(box) or self.situation.away(box):
+            return  # a box seen off its place is left to the symbolic watch until that is confirmed or gone
         if self.belief.rides(box) and not self.belief.belt_settled():
             return  # the belt's velocity is not known yet: keep watching
         error = (self.belief.position(box, t_event) - expected)[:2]
@@ -545,6 +577,11 @@ class _Executor:
                 return i
         return len(actions) - 1
 
+    def _resumes_at(self, last: int) -> np.ndarray | None:
+        """The configuration the schedule resumes from after plan action ``last`` (None: it ends there)."""
+        after = [s for s, a in zip(self.schedule.segments, self.schedule.actions) if a > last]
+        return after[0].q[0] if after else None
+
     def _replan(self, t: float, index: int, box: str, reason: str) -> None:
         if self.replanner is None:
             return
@@ -560,7 +597,8 @@ class _Executor:
                    k == 0, reason, event)
 
     def retry(self, t: float, box: str) -> None:
-        """A missed grasp of ``box``: plan its approach, grasp and episode again from now (module docstring)."""
+        """A missed grasp of ``box``: plan its approach, grasp and episode again from now, or, when the box
+        is no longer on the surface its approach left it on, search the task again (module docstring)."""
         if self.replanner is None or len(self.replans) >= self.config.max_replans:
             return
         index = self.schedule.index_at(t)
@@ -568,9 +606,135 @@ class _Executor:
         actions = self.replanner.actions
         approach = max(i for i in range(action + 1) if _verb(actions[i]).startswith("move-to-object")
                        and _box(actions[i]) == box)
+        expected = self.situation.places(self.situation.state(actions, approach)).get(box)
+        if expected is not None and self.belief.seen(box):
+            change = self.situation.change(box, expected, self.belief.last(box)[1])
+            if change is not None:
+                self._resequence(t, [change], (t, action, self.sim.q_ref, np.zeros_like(self.sim.q_ref), False),
+                                 f"grasp of {box} missed", at_contact=True)
+                return
         self._plan(t, t, approach, self._episode_end(action, box), self.sim.q_ref, np.zeros_like(self.sim.q_ref), False,
                    f"grasp of {box} missed: the symbolic state went back to before its approach", (action, box),
                    retry=True)
+
+    # -- the symbolic situation -----------------------------------------------------------------
+    def _actions_done(self, t: float) -> int:
+        """How many plan actions are over at ``t`` (the running one is not)."""
+        index = self.schedule.index_at(t)
+        if index is not None:
+            return self.schedule.actions[index]
+        ended = [a for s, a in zip(self.schedule.segments, self.schedule.actions) if s.t_end <= t + 1e-9]
+        return max(ended) + 1 if ended else 0
+
+    def _watch_symbols(self, t: float) -> bool:
+        """Check the places of the waiting boxes (`SymbolicSituation.watch`) and search the task again
+        when one changed; whether a replan was started."""
+        if self.situation is None or len(self.replans) >= self.config.max_replans:
+            return False
+        state = self.situation.state(self.replanner.actions, self._actions_done(t))
+        poses = {name: self.belief.last(name)[1] for name in self.situation.boxes if self.belief.seen(name)}
+        changes = self.situation.watch(t, state, poses)
+        if not changes:
+            return False
+        handover = self._symbolic_handover(t)
+        if handover is None:
+            return False  # no rest point ahead yet: look again at the next observation
+        t_h, j, k = handover
+        segment = self.schedule.segments[j]
+        return self._resequence(t, changes, (t_h, self.schedule.actions[j], segment.q[k], segment.qd[k], k == 0),
+                                "the symbolic situation changed")
+
+    def _symbolic_handover(self, t: float) -> tuple[float, int, int] | None:
+        """The earliest rest point of the arm at least the latency budget ahead (`_rest_points`, between
+        any two contact events; a final approach counts: the symbolic replan may abandon its event)."""
+        budget = max(self.config.latency_budget, 1.5 * self.slowest)
+        events = [i for i, segment in enumerate(self.schedule.segments) if segment.t_end > t
+                  and (_verb(segment.action).startswith("grasp") or _verb(segment.action) == "push")]
+        for index in [*events, len(self.schedule.segments)]:
+            points = self._rest_points(t + budget, index)
+            if points:
+                return points[0]
+        return None
+
+    def _resequence(self, t: float, changes: list[PlaceChange], handover: tuple, reason: str,
+                    at_contact: bool = False) -> bool:
+        """Search the task again from the observed state before the hand-over's action
+        (`SymbolicSituation.resequence`) and plan what changed: the new actions, then the box episodes
+        kept after them, one by one, until the new motion ends where the rest of the plan resumes
+        (`Replanner.join`: the first of them starts from elsewhere now); the rest is kept.
+        ``handover``: (time, plan action, q, qd, at the action's start); ``at_contact``: the gripper is at
+        a box (a missed grasp)."""
+        started = time.perf_counter()
+        t_h, first, q, qd, at_start = handover
+        actions = self.replanner.actions
+        what = "; ".join(change.describe() for change in changes)
+        try:
+            result = self.situation.resequence(self.situation.state(actions, first), actions[first:], changes)
+        except SimError as error:
+            self.situation.acted_on(first, changes)
+            self._record(t, f"{reason}: {what}: {error}", time.perf_counter() - started, 0, "failed")
+            return True
+        remaining, new = actions[first:], list(result.actions)
+        same = 0  # the actions both begin with stay as they are
+        while same < min(len(remaining), len(new)) and remaining[same] == new[same]:
+            same += 1
+        tail = 0  # and so do those both end with, but for the first episode among them
+        while tail < min(len(remaining), len(new)) - same and remaining[-1 - tail] == new[-1 - tail]:
+            tail += 1
+        summary = f"{reason}: {what}: {result.describe()}"
+        if same == len(remaining) == len(new):
+            self.situation.acted_on(first, changes)
+            self._record(t, summary, time.perf_counter() - started, 0, "resequenced")
+            return True
+        if same:  # the change begins later: hand over at the start of its first action
+            first += same
+            start = self.schedule.segments[self.schedule.first_segment(first)]
+            t_h, q, qd, at_start = start.t_start, start.q[0], start.qd[0], True
+        kept = remaining[len(remaining) - tail:]
+        world = self._observed_world(first, t, changes)
+        robot = self.replanner.robot_state(first, q, qd, t_h, at_start)
+        if at_contact:
+            robot = dataclasses.replace(robot, at_contact=True)
+        bridged, chain = 0, None
+        while chain is None:  # bridge episode by episode until the new motion ends where the kept plan resumes
+            bridged += self._episode_length(kept[bridged:])
+            to_plan = new[same: len(new) - tail] + kept[:bridged]
+            chain = self.replanner.query_chain(to_plan, world, robot)
+            if isinstance(chain, str) or bridged == len(kept):
+                break
+            resumes = self.schedule.segments[self.schedule.first_segment(first + len(remaining) - same - tail + bridged)]
+            chain = self.replanner.join(chain, resumes.q[0])
+        replaced = len(remaining) - same - tail + bridged
+        latest = {segment.action: segment for segment in self.schedule.segments}
+        planned = Replanned((), chain, 0.0) if isinstance(chain, str) else \
+            self.replanner.refine(chain, world, robot, [latest.get(a) for a in to_plan], started)
+        latency = time.perf_counter() - started
+        self.slowest = max(self.slowest, latency)
+        if planned.failure is not None:
+            self.situation.acted_on(first, changes)
+            self._record(t, f"{summary}: {planned.failure}", latency, 0, "failed")
+            return True
+        late = max(0.0, t + latency - t_h)
+        segments = tuple(_shifted(s, late) for s in planned.segments)
+        self.pending = _Pending(t_h, first, first + replaced - 1, segments, tuple(to_plan), planned.before,
+                                tuple(changes))
+        self._record(t, summary, latency, replaced, "resequenced")
+        return True
+
+    def _episode_length(self, actions) -> int:
+        """How many of ``actions`` make up the first box's episode (through its release, throw or push)."""
+        for i, action in enumerate(actions):
+            if _verb(action) in EPISODE_ENDS:
+                return i + 1
+        return len(actions)
+
+    def _observed_world(self, index: int, t: float, changes: list[PlaceChange]):
+        """The believed world before action ``index`` with every changed box where it was seen."""
+        world = self.replanner.believed_world(index, self.belief, t)
+        boxes = dict(world.boxes)
+        for change in changes:
+            boxes[change.box] = dataclasses.replace(boxes[change.box], where=change.observed, slot=None)
+        return dataclasses.replace(world, boxes=boxes)
 
     def _plan(self, t: float, t_h: float, first: int, last: int, q: np.ndarray, qd: np.ndarray, at_start: bool,
               reason: str, event: tuple[int, str], retry: bool = False) -> None:
@@ -578,7 +742,7 @@ class _Executor:
         robot = self.replanner.robot_state(first, q, qd, t_h, at_start)
         if retry:
             robot = dataclasses.replace(robot, at_contact=True)
-        result = self.replanner.replan(first, last, world, robot, self.schedule.latest())
+        result = self.replanner.replan(first, last, world, robot, self.schedule.latest(), self._resumes_at(last))
         self.slowest = max(self.slowest, result.latency)
         if result.failure is not None:
             self._record(t, f"{reason}: {result.failure}", result.latency, 0, "failed")
@@ -586,13 +750,16 @@ class _Executor:
             return
         late = max(0.0, t + result.latency - t_h)
         segments = tuple(_shifted(s, late) for s in result.segments)
-        self.pending = (t_h, first, last, segments)
+        self.pending = _Pending(t_h, first, last, segments)
         self._record(t, reason, result.latency, last - first + 1, "retried" if retry else "replanned")
 
     def apply_pending(self, t: float) -> None:
-        if self.pending is not None and t >= self.pending[0] - 1e-9:
-            t_h, first, last, segments = self.pending
-            self.schedule.splice(t_h, first, last, segments)
+        pending = self.pending
+        if pending is not None and t >= pending.t_h - 1e-9:
+            self.schedule.splice(pending.t_h, pending.first, pending.last, pending.segments)
+            if pending.actions is not None:
+                self.replanner.resequence(pending.first, pending.last, pending.actions, pending.before)
+                self.situation.acted_on(pending.first, pending.changes)
             self.pending = None
 
     def _record(self, t, reason, latency, replaced, status):

@@ -103,6 +103,36 @@ def _outside(local: np.ndarray, half: np.ndarray) -> float:
     return float(np.linalg.norm(np.maximum(np.abs(local) - half, 0.0)))
 
 
+def _on_surface(box, surface, centre, rotation, height_tolerance: float) -> tuple[list[str], str]:
+    """(what keeps the box at ``centre``/``rotation`` from resting on ``surface`` -- a table or the belt --
+    and the measurements) apart from its speed."""
+    problems = []
+    tilt = math.acos(max(-1.0, min(1.0, rotation[2, 2])))
+    lowest = centre[2] - float(np.abs(rotation[2]) @ (np.array(box.size) / 2))
+    off = _outside(_local_xy(centre[:2], surface.centre, surface.yaw), np.array(surface.size) / 2)
+    if off > 0:
+        problems.append(f"centre {off * 100:.1f} cm outside {surface.name}'s top")
+    if tilt >= MAX_TILT:
+        problems.append(f"tilted {math.degrees(tilt):.0f} degrees")
+    height = lowest - surface.top_z
+    if abs(height) > height_tolerance:
+        problems.append(f"lowest corner {height * 100:+.1f} cm from {surface.name}'s top")
+    return problems, f"resting on {surface.name}: tilt {math.degrees(tilt):.1f} degrees, lowest corner {height * 1000:+.1f} mm"
+
+
+def _in_bin(bin_, centre) -> tuple[list[str], str]:
+    """(what keeps a box centred at ``centre`` from lying in ``bin_``, and the measurements) apart from its speed."""
+    problems = []
+    inner = np.array(bin_.size[:2]) / 2 - BIN_WALL
+    off = _outside(_local_xy(centre[:2], bin_.centre, bin_.yaw), inner)
+    if off > 0:
+        problems.append(f"centre {off * 100:.1f} cm outside {bin_.name}'s walls")
+    if not bin_.bottom_z < centre[2] < bin_.rim_z:
+        problems.append(f"centre at z = {centre[2]:.3f} m, not between {bin_.name}'s bottom ({bin_.bottom_z:.3f} m) "
+                        f"and rim ({bin_.rim_z:.3f} m)")
+    return problems, f"resting in {bin_.name}: centre {centre[2] - bin_.bottom_z:.3f} m above its bottom"
+
+
 def goal_holds(goal: str, scene: Scene, pose, velocity) -> tuple[bool, str]:
     """Whether ``goal`` (``"(on box table)"`` or ``"(in box bin)"``) holds for its box at world
     ``pose`` (xyz, quaternion w, x, y, z) moving at ``velocity`` (linear, angular), and why."""
@@ -114,37 +144,34 @@ def goal_holds(goal: str, scene: Scene, pose, velocity) -> tuple[bool, str]:
     pose = np.asarray(pose, dtype=float)
     centre, rotation = pose[:3], _rotation(pose[3:7])
     speed = float(np.linalg.norm(np.asarray(velocity, dtype=float)[:3]))
-    tilt = math.acos(max(-1.0, min(1.0, rotation[2, 2])))
-    lowest = centre[2] - float(np.abs(rotation[2]) @ (np.array(box.size) / 2))
-    problems = []
-    if speed >= REST_SPEED:
-        problems.append(f"moving at {speed * 100:.1f} cm/s")
     if predicate == "on":
         table = next((t for t in scene.tables if t.name == place), None)
         if table is None:
             raise SimError(f"cannot judge goal {goal}: scene {scene.name!r} has no table {place!r}")
-        off = _outside(_local_xy(centre[:2], table.centre, table.yaw), np.array(table.size) / 2)
-        if off > 0:
-            problems.append(f"centre {off * 100:.1f} cm outside {place}'s top")
-        if tilt >= MAX_TILT:
-            problems.append(f"tilted {math.degrees(tilt):.0f} degrees")
-        height = lowest - table.top_z
-        if abs(height) > REST_HEIGHT_TOLERANCE:
-            problems.append(f"lowest corner {height * 100:+.1f} cm from {place}'s top")
-        summary = f"resting on {place}: tilt {math.degrees(tilt):.1f} degrees, lowest corner {height * 1000:+.1f} mm"
+        problems, summary = _on_surface(box, table, centre, rotation, REST_HEIGHT_TOLERANCE)
     else:
         bin_ = next((b for b in scene.bins if b.name == place), None)
         if bin_ is None:
             raise SimError(f"cannot judge goal {goal}: scene {scene.name!r} has no bin {place!r}")
-        inner = np.array(bin_.size[:2]) / 2 - BIN_WALL
-        off = _outside(_local_xy(centre[:2], bin_.centre, bin_.yaw), inner)
-        if off > 0:
-            problems.append(f"centre {off * 100:.1f} cm outside {place}'s walls")
-        if not bin_.bottom_z < centre[2] < bin_.rim_z:
-            problems.append(f"centre at z = {centre[2]:.3f} m, not between {place}'s bottom ({bin_.bottom_z:.3f} m) "
-                            f"and rim ({bin_.rim_z:.3f} m)")
-        summary = f"resting in {place}: centre {centre[2] - bin_.bottom_z:.3f} m above its bottom"
+        problems, summary = _in_bin(bin_, centre)
+    if speed >= REST_SPEED:
+        problems.insert(0, f"moving at {speed * 100:.1f} cm/s")
     return (not problems, summary if not problems else "; ".join(problems))
+
+
+def observed_place(scene: Scene, name: str, pose, height_tolerance: float = REST_HEIGHT_TOLERANCE) -> str | None:
+    """Where box ``name`` at world ``pose`` (xyz, quaternion w, x, y, z) is, by the goals' geometry
+    without their speed test: the table or belt it stands on (upright within `MAX_TILT`, its lowest
+    corner within ``height_tolerance`` of the top, its centre over it), else the bin it lies in, else
+    None (on the floor, tipped over, on another box or in the air)."""
+    box = scene.box(name)
+    pose = np.asarray(pose, dtype=float)
+    centre, rotation = pose[:3], _rotation(pose[3:7])
+    surfaces = [*scene.tables, *([scene.belt] if scene.belt is not None else [])]
+    for surface in surfaces:
+        if not _on_surface(box, surface, centre, rotation, height_tolerance)[0]:
+            return surface.name
+    return next((bin_.name for bin_ in scene.bins if not _in_bin(bin_, centre)[0]), None)
 
 
 def check_goals(goals, scene: Scene, box_poses: Mapping[str, np.ndarray],

@@ -7,7 +7,10 @@ estimated), then stage 2 of the planner (`sydebo.planner.stage2.refine_path`: DD
 segment, chained) warm-started from the current plan's solution of the same segment, resampled to the
 new knots and so shifted in time (a segment the current plan lacks -- a new transit, a wait -- is
 warm-started by stage 1's DDP), and the pieces joined into one trajectory segment per action
-(`sydebo.planner.assembly`).
+(`sydebo.planner.assembly`). A replanned range ends at the configuration the rest of the plan resumes
+from when the query's own end reaches the same TCP pose (`Replanner.join`), so no jump is left at
+the boundary. After a symbolic replan (`sydebo.sim.situation`) the actions themselves change
+(`Replanner.resequence`).
 
 The world and robot states the query needs before each action come from replaying the plan's actions
 through the query once (`Replanner.before`): the same query, the same states as the planner's search.
@@ -16,6 +19,7 @@ through the query once (`Replanner.before`): the same query, the same states as 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from types import SimpleNamespace
 
@@ -36,14 +40,20 @@ from .belief import Belief
 from .errors import SimError
 
 
+JOIN_POSITION = 2e-3  # m: a replanned range ends at the plan's configuration if its TCP pose is this close
+JOIN_ANGLE = math.radians(2.0)  # rad: and turned this little
+
+
 @dataclasses.dataclass(frozen=True)
 class Replanned:
-    """A replan's result: the new ``segments`` (one per action, in order) or why there are none
-    (``failure``), and the wall-clock ``latency`` (s) it took."""
+    """A replan's result: the new ``segments`` (one per action, in order) and the (world, robot) states
+    the query reached before each action (``before``), or why there are none (``failure``), and the
+    wall-clock ``latency`` (s) it took."""
 
     segments: tuple[Segment, ...]
     failure: str | None
     latency: float
+    before: tuple[tuple[WorldState, RobotState], ...] = ()
 
 
 class Replanner:
@@ -98,31 +108,89 @@ class Replanner:
 
     # -- planning ------------------------------------------------------------------------------
     def replan(self, first: int, last: int, world: WorldState, robot: RobotState,
-               current: dict[int, Segment]) -> Replanned:
+               current: dict[int, Segment], end_q=None) -> Replanned:
         """Actions ``first`` .. ``last`` from (``world``, ``robot``): their new segments, warm-started from
-        ``current`` (action index -> its segment in the plan being executed)."""
+        ``current`` (action index -> its segment in the plan being executed), ending at ``end_q`` where
+        they can (`plan_actions`)."""
+        return self.plan_actions(self.actions[first: last + 1], world, robot,
+                                 [current.get(index) for index in range(first, last + 1)], end_q)
+
+    def plan_actions(self, actions, world: WorldState, robot: RobotState, warm, end_q=None) -> Replanned:
+        """``actions`` (PDDL action names, in order) from (``world``, ``robot``): their segments, each
+        warm-started from ``warm``'s segment at the same place (None: stage 1's DDP), ending at ``end_q``
+        (where the plan resumes after them) when the query's own end lies within the join tolerance of it
+        (`join`)."""
         started = time.perf_counter()
-        path = [SimpleNamespace(world=(world, robot), action=None, payload=None)]
-        for index in range(first, last + 1):
-            action = self.actions[index]
+        chain = self.query_chain(actions, world, robot)
+        if isinstance(chain, str):
+            return Replanned((), chain, time.perf_counter() - started)
+        if end_q is not None:
+            chain = self.join(chain, end_q) or chain
+        return self.refine(chain, world, robot, warm, started)
+
+    def query_chain(self, actions, world: WorldState, robot: RobotState) -> list[MotionRequest] | str:
+        """The query's motion request for each of ``actions`` in turn from (``world``, ``robot``), or why
+        one is infeasible."""
+        requests = []
+        for action in actions:
             (request,) = self.query.evaluate([(world, robot, action)])
             if not request.feasible:
-                return Replanned((), f"{request.failure}", time.perf_counter() - started)
-            pieces = self._warm_pieces(request, current.get(index))
+                return f"{request.failure}"
+            requests.append(request)
+            world, robot = request.world, request.robot
+        return requests
+
+    def join(self, requests: list[MotionRequest], end_q) -> list[MotionRequest] | None:
+        """``requests`` made to end at configuration ``end_q`` (at rest: where the plan resumes): the goal
+        of their last motion moved there, and the stationary pieces after it, when its TCP pose lies
+        within `JOIN_POSITION` and `JOIN_ANGLE` of the one the query's IK reached (another solution of
+        the same pose: a redundant arm's IK, started elsewhere, lands elsewhere); None when it does not."""
+        places = [(i, j) for i, request in enumerate(requests) for j in range(len(request.segments))]
+        motions = [(i, j) for i, j in places if not requests[i].segments[j].stationary]
+        if not motions:
+            return None
+        i, j = motions[-1]
+        reached = requests[i].segments[j].goal_q
+        end = torch.as_tensor(np.asarray(end_q), dtype=reached.dtype)
+        a, b = self.query.tcp_pose(reached), self.query.tcp_pose(end)
+        cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+        if np.linalg.norm(a[:3, 3] - b[:3, 3]) > JOIN_POSITION or math.acos(min(1.0, max(-1.0, cos))) > JOIN_ANGLE:
+            return None
+        joined = [list(request.segments) for request in requests]
+        joined[i][j] = dataclasses.replace(joined[i][j], goal_q=end)
+        for k, m in places[places.index((i, j)) + 1:]:
+            joined[k][m] = dataclasses.replace(joined[k][m], start_q=end, goal_q=end)
+        last = requests[-1]
+        return [*(dataclasses.replace(r, segments=tuple(s)) for r, s in zip(requests[:-1], joined[:-1])),
+                dataclasses.replace(last, segments=tuple(joined[-1]), robot=dataclasses.replace(last.robot, q=end))]
+
+    def refine(self, requests: list[MotionRequest], world: WorldState, robot: RobotState, warm,
+               started: float | None = None) -> Replanned:
+        """Stage 2 of the chained ``requests`` (from (``world``, ``robot``)), warm-started from ``warm``
+        (`plan_actions`); the latency counts from ``started`` (default: now)."""
+        started = time.perf_counter() if started is None else started
+        path = [SimpleNamespace(world=(world, robot), action=None, payload=None)]
+        for request, old in zip(requests, warm):
+            pieces = self._warm_pieces(request, old)
             path.append(SimpleNamespace(world=(request.world, request.robot), action=request.action,
                                         payload=EdgeSolution(request, pieces, stage=1)))
-            world, robot = request.world, request.robot
         result = refine_path(path, self.stage2, self.telemetry)
         if not result.feasible:
             return Replanned((), result.reason, time.perf_counter() - started)
         segments, gripper = [], float(path[0].world[1].gripper_width)
-        for k, (parent, edge) in enumerate(zip(path[:-1], result.payloads)):
-            old = current.get(first + k)
+        for parent, edge, old in zip(path[:-1], result.payloads, warm):
             info = old.info if old is not None else {}
             segments.append(action_segment(edge, parent.world[0], gripper, info.get("subtask", 0),
                                            info.get("discrete_cost", 0.0), self.query))
             gripper = edge.segments[-1].segment.gripper_width
-        return Replanned(tuple(segments), None, time.perf_counter() - started)
+        return Replanned(tuple(segments), None, time.perf_counter() - started,
+                         tuple(parent.world for parent in path[:-1]))
+
+    def resequence(self, first: int, last: int, actions, before) -> None:
+        """Make ``actions`` (with their ``before`` states) the plan's actions in place of ``first`` ..
+        ``last``, the actions after moving up (a symbolic replan: `sydebo.sim.situation`)."""
+        self.actions[first: last + 1] = list(actions)
+        self.before[first: last + 1] = list(before)
 
     def _warm_pieces(self, request: MotionRequest, old: Segment | None) -> tuple[SegmentSolution, ...]:
         """A warm start per segment of ``request``: the old action segment's piece of the same name,

@@ -1,9 +1,11 @@
 """Reactive execution (sydebo.sim.execute): open loop against reactive on a belt that runs faster than
-planned, the schedule edits it makes, its records, and its bad input."""
+planned, boxes knocked off their surfaces (the symbolic search again), the schedule edits it makes, its
+records, and its bad input."""
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +14,8 @@ from sydebo.config import load
 from sydebo.errors import ConfigError
 from sydebo.sim import Disturbance, ExecutionConfig, SimError, execute
 from sydebo.sim.episodes import Episode, episode_grid, run_episode
+
+EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments" / "configs"
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +95,37 @@ def test_open_loop_and_undisturbed_executions_need_no_replan(upstream_plan, upst
     report = execute(upstream_plan, upstream_scene, Disturbance(), replan=True)
     assert report.success, report.outcome.failures()
     assert report.replans.empty
+
+
+def _grasped(report):
+    return [s.action for s in report.run.segments if s.action.startswith("(grasp")]
+
+
+def test_a_box_knocked_off_the_table_leaves_the_plan_and_the_box_behind_it_is_still_sorted(two_box_plan):
+    """The black box_1 stands in front of the red box_0; it starts off the table's edge and falls to the
+    floor. The symbolic search from the observed state drops box_1's four actions (no goal is left for
+    it and it no longer blocks box_0) and the approach to box_0 is planned from where the arm is."""
+    world = load(Disturbance, EXPERIMENTS / "clutter_box_1_off_the_table.yaml")
+    assert world.box_offsets == {"box_1": (0.0, -0.2, 0.0)}
+    report = execute(two_box_plan, disturbance=world)
+    (row,) = report.replans[report.replans["status"] == "resequenced"].itertuples()
+    assert "box_1 expected on table_0, seen on no surface or bin" in row.reason
+    assert "4 planned actions of box_1 dropped" in row.reason
+    assert row.actions_replaced == 8  # box_1's four, and box_0's four planned again from elsewhere
+    assert _grasped(report) == ["(grasp-side iiwa box_0)"]
+    assert report.goals["satisfied"].all(), report.goals
+    # what fails is box_1 itself: the plan no longer moves it, and it fell
+    assert report.outcome.failures() and all(line.startswith("box_1 moved") for line in report.outcome.failures())
+
+
+def test_a_box_knocked_off_the_belt_makes_its_goal_unreachable(upstream_plan, upstream_scene):
+    report = execute(upstream_plan, upstream_scene, Disturbance(box_offsets={"box_0": (0.3, 0.0, 0.0)}))
+    (row,) = report.replans.itertuples()
+    assert row.status == "resequenced"
+    assert "goal (in box_0 bin_3) unreachable: no action moves box_0 from no surface or bin" in row.reason
+    assert _grasped(report) == []  # no grasp is tried where the box is not
+    assert report.run.duration < 5.0  # the plan waited 14 s for the box: that is gone too
+    assert not report.goals["satisfied"].any()
 
 
 def test_episodes_share_their_worlds_across_modes(upstream_scene):
