@@ -14,7 +14,9 @@ tracking, disturbances and the outcome of an execution.
 * `belief`, `replan`, `executor`: reactive execution -- observe the boxes, believe where they are and
   how fast the belt runs, and replan the remainder when the next grasp or push would miss
   (`execute`, `ExecutionConfig`, `ExecutionReport`), in seeded episodes (`episode_disturbance`,
-  `episode_row`); `deform` bends a grasp to meet a box that is not where the plan expects it.
+  `episode_row`); `deform` bends a grasp to meet a box that is not where the plan expects it;
+  `situation` follows the symbolic state along the plan and searches the task again from what is seen
+  when a box leaves its surface (`SymbolicSituation`).
 
 The MuJoCo layer does not load the optimiser, the planner or the search: `execute` (which replans with
 them) is imported on first use. See docs/sim.md.
@@ -24,14 +26,15 @@ import importlib
 
 from .disturbance import BoxObserver, Disturbance, SampleRanges
 from .errors import SimError
-from .outcome import Outcome, check_goals, evaluate_outcome, goal_holds
+from .outcome import Outcome, check_goals, evaluate_outcome, goal_holds, observed_place
 from .plant import (BELT_MASS, FINGERTIPS, HAND, ControllerModel, SimConfig, SimModel, build_model,
                     free_acceleration)
 from .simulation import Contact, GraspAttempt, SimState, Simulation, StepResult
 from .tracking import Reference, TrackingReport, reference, track, track_run
 
 _REACTIVE = {"execute": "executor", "ExecutionConfig": "executor", "ExecutionReport": "executor",
-             "episode_disturbance": "executor", "episode_row": "executor", "Replanner": "replan"}
+             "episode_disturbance": "executor", "episode_row": "executor", "Replanner": "replan",
+             "SymbolicSituation": "situation", "PlaceChange": "situation", "Resequenced": "situation"}
 
 
 def __getattr__(name: str):
@@ -41,7 +44,8 @@ def __getattr__(name: str):
 
 
 __all__ = ["BELT_MASS", "BoxObserver", "Contact", "ControllerModel", "Disturbance", "ExecutionConfig", "ExecutionReport",
-           "FINGERTIPS", "GraspAttempt", "HAND", "Outcome", "Reference", "Replanner", "SampleRanges", "SimConfig",
-           "SimError", "SimModel", "SimState", "Simulation", "StepResult", "TrackingReport", "build_model",
+           "FINGERTIPS", "GraspAttempt", "HAND", "Outcome", "PlaceChange", "Reference", "Replanner", "Resequenced",
+           "SampleRanges", "SimConfig",
+           "SimError", "SimModel", "SimState", "Simulation", "StepResult", "SymbolicSituation", "TrackingReport", "build_model",
            "check_goals", "episode_disturbance", "episode_row", "evaluate_outcome", "execute", "free_acceleration",
-           "goal_holds", "reference", "track", "track_run"]
+           "goal_holds", "observed_place", "reference", "track", "track_run"]
