@@ -155,9 +155,9 @@ class SymbolicSituation:
         robot = self.scene.robot.name
         for change in changes:
             facts.discard(f"(on {change.box} {change.expected})")
-            # an approach to the box is abandoned: the robot is ready to move again
-            facts -= {f for f in facts if fact_predicate(f).startswith("moved-to") and change.box in fact_arguments(f)}
-            if f"(free {robot})" in facts:
+            approach = {f for f in facts if fact_predicate(f).startswith("moved-to") and change.box in fact_arguments(f)}
+            if approach and f"(free {robot})" in facts:  # an approach to the box, abandoned: ready to move again
+                facts -= approach
                 facts.add(f"(ready-to-move {robot})")
             if change.observed == UNSUPPORTED:
                 facts |= {f"(unobstructed {other} {change.box})" for other in self.boxes}
