@@ -218,11 +218,10 @@ class _Schedule:
         else:
             self.shift_after(index - (knot == 0), duration)
 
-    def splice(self, t_h: float, first: int, last: int, new: tuple[Segment, ...]) -> float:
+    def splice(self, t_h: float, first: int, last: int, new: tuple[Segment, ...]) -> None:
         """Replace plan actions ``first`` .. ``last`` from ``t_h`` on by ``new`` (one segment per action:
         as many as replaced, or another number after a symbolic replan); later segments move by the
-        change of the end time and their actions' indices by the change of count. Returns the
-        boundary's jump in q (rad) toward the next segment."""
+        change of the end time and their actions' indices by the change of count."""
         keep, keep_actions, old_end, after = [], [], t_h, []
         for segment, action in zip(self.segments, self.actions):
             if first <= action <= last:
@@ -239,13 +238,35 @@ class _Schedule:
         moved = len(new) - (last - first + 1)
         self.segments = keep + list(new) + [_shifted(s, delta) for s, _ in after]
         self.actions = keep_actions + list(range(first, first + len(new))) + [a + moved for _, a in after]
-        if after and new:
-            return float(np.abs(new[-1].q[-1] - after[0][0].q[0]).max())
-        return 0.0
 
     def first_segment(self, action: int) -> int:
         """The schedule index of plan action ``action``'s first segment."""
         return self.actions.index(action)
+
+
+def _is_event(action: str) -> bool:
+    """Whether ``action`` is a contact event the executor predicts: a grasp or a push stroke."""
+    verb = _verb(action)
+    return verb.startswith("grasp") or verb == "push"
+
+
+def _episode_length(actions) -> int:
+    """How many of ``actions`` make up the first box's episode (through its release, throw or push)."""
+    for i, action in enumerate(actions):
+        if _verb(action) in EPISODE_ENDS:
+            return i + 1
+    return len(actions)
+
+
+def _common_ends(old, new) -> tuple[int, int]:
+    """(how many actions ``old`` and ``new`` begin with alike, how many of the rest they end with alike)."""
+    same = 0
+    while same < min(len(old), len(new)) and old[same] == new[same]:
+        same += 1
+    tail = 0
+    while tail < min(len(old), len(new)) - same and old[-1 - tail] == new[-1 - tail]:
+        tail += 1
+    return same, tail
 
 
 def _shifted(segment: Segment, delta: float) -> Segment:
@@ -400,8 +421,7 @@ class _Executor:
         for i, segment in enumerate(self.schedule.segments):
             if segment.t_start <= t:
                 continue
-            verb = _verb(segment.action)
-            if verb.startswith("grasp") or verb == "push":
+            if _is_event(segment.action):
                 box = _box(segment.action)
                 if box in segment.object_poses:
                     return i, box, segment.t_start, segment.object_poses[box][0, :3]
@@ -549,17 +569,21 @@ class _Executor:
     def _after_previous_event(self, index: int) -> int:
         """The schedule index after the last grasp or push segment before ``index`` (0: none)."""
         for j in range(index - 1, -1, -1):
-            verb = _verb(self.schedule.segments[j].action)
-            if verb.startswith("grasp") or verb == "push":
+            if _is_event(self.schedule.segments[j].action):
                 return j + 1
         return 0
 
     def _handover(self, t: float, index: int) -> tuple[float, int, int] | None:
         """The earliest rest point at least the latency budget ahead, before event ``index``'s final
         approach (the last motion piece before it): (time, schedule index, knot)."""
-        budget = max(self.config.latency_budget, 1.5 * self.slowest)
-        points = [p for p in self._rest_points(t + budget, index) if not self._final_approach(*p[1:], index)]
+        points = [p for p in self._rest_points(t + self._latency_budget(), index)
+                  if not self._final_approach(*p[1:], index)]
         return points[0] if points else None
+
+    def _latency_budget(self) -> float:
+        """How far ahead (s) a replan's hand-over lies at least: the configured budget, or 1.5 times the
+        slowest replan so far."""
+        return max(self.config.latency_budget, 1.5 * self.slowest)
 
     def _final_approach(self, j: int, k: int, index: int) -> bool:
         """Whether knot ``k`` of schedule segment ``j`` lies after the start of the last motion piece
@@ -647,11 +671,11 @@ class _Executor:
     def _symbolic_handover(self, t: float) -> tuple[float, int, int] | None:
         """The earliest rest point of the arm at least the latency budget ahead (`_rest_points`, between
         any two contact events; a final approach counts: the symbolic replan may abandon its event)."""
-        budget = max(self.config.latency_budget, 1.5 * self.slowest)
-        events = [i for i, segment in enumerate(self.schedule.segments) if segment.t_end > t
-                  and (_verb(segment.action).startswith("grasp") or _verb(segment.action) == "push")]
+        earliest = t + self._latency_budget()
+        events = [i for i, segment in enumerate(self.schedule.segments)
+                  if segment.t_end > t and _is_event(segment.action)]
         for index in [*events, len(self.schedule.segments)]:
-            points = self._rest_points(t + budget, index)
+            points = self._rest_points(earliest, index)
             if points:
                 return points[0]
         return None
@@ -675,12 +699,7 @@ class _Executor:
             self._record(t, f"{reason}: {what}: {error}", time.perf_counter() - started, 0, "failed")
             return True
         remaining, new = actions[first:], list(result.actions)
-        same = 0  # the actions both begin with stay as they are
-        while same < min(len(remaining), len(new)) and remaining[same] == new[same]:
-            same += 1
-        tail = 0  # and so do those both end with, but for the first episode among them
-        while tail < min(len(remaining), len(new)) - same and remaining[-1 - tail] == new[-1 - tail]:
-            tail += 1
+        same, tail = _common_ends(remaining, new)  # both stay, but for the first episode after the change
         summary = f"{reason}: {what}: {result.describe()}"
         if same == len(remaining) == len(new):
             self.situation.acted_on(first, changes)
@@ -697,12 +716,13 @@ class _Executor:
             robot = dataclasses.replace(robot, at_contact=True)
         bridged, chain = 0, None
         while chain is None:  # bridge episode by episode until the new motion ends where the kept plan resumes
-            bridged += self._episode_length(kept[bridged:])
+            bridged += _episode_length(kept[bridged:])
             to_plan = new[same: len(new) - tail] + kept[:bridged]
             chain = self.replanner.query_chain(to_plan, world, robot)
             if isinstance(chain, str) or bridged == len(kept):
                 break
-            resumes = self.schedule.segments[self.schedule.first_segment(first + len(remaining) - same - tail + bridged)]
+            resumes = self.schedule.segments[self.schedule.first_segment(first + len(remaining) - same - tail
+                                                                         + bridged)]
             chain = self.replanner.join(chain, resumes.q[0])
         replaced = len(remaining) - same - tail + bridged
         latest = {segment.action: segment for segment in self.schedule.segments}
@@ -720,13 +740,6 @@ class _Executor:
                                 tuple(changes))
         self._record(t, summary, latency, replaced, "resequenced")
         return True
-
-    def _episode_length(self, actions) -> int:
-        """How many of ``actions`` make up the first box's episode (through its release, throw or push)."""
-        for i, action in enumerate(actions):
-            if _verb(action) in EPISODE_ENDS:
-                return i + 1
-        return len(actions)
 
     def _observed_world(self, index: int, t: float, changes: list[PlaceChange]):
         """The believed world before action ``index`` with every changed box where it was seen."""

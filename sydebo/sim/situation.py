@@ -10,7 +10,8 @@ symbolic situation.
 
 The observed symbolic state is the expected one with that box's place replaced by the one seen --
 ``(on box table)``, ``(in box bin)``, or none for a box on no surface and in no bin (on the floor,
-tipped over, in the air), which then also obstructs no other box -- and the goals are searched again from it (`SymbolicSituation.resequence`):
+tipped over, in the air), which then also obstructs no other box -- and the goals are searched again
+from it (`SymbolicSituation.resequence`):
 
 * a goal that holds in the observed state needs no action (a box knocked into its bin);
 * a goal that no sequence of actions reaches from it (relaxed reachability: no action picks a box up
@@ -91,19 +92,26 @@ class SymbolicSituation:
         self.boxes = {box.name for box in scene.boxes}
         self._overrides: list[tuple[int, PlaceChange]] = []  # (before action, change) once acted on
         self._away: dict[str, tuple[float, str]] = {}  # box -> (since when, where) it is seen off its place
+        self._states: dict[tuple, frozenset[str]] = {}  # (actions done, changes acted on) -> the state
 
     # -- expected ---------------------------------------------------------------------------------
     def state(self, actions: Sequence[str], done: int) -> frozenset[str]:
         """The facts that hold after the first ``done`` of ``actions`` (the place changes acted on
-        applied where they were)."""
-        state = frozenset(self.task.initial_state)
-        for index, action in enumerate(actions[:done]):
-            state = self._overridden(state, index)
-            operator = self.operators.get(action)
-            if operator is None or not operator.applicable(state):
-                raise SimError(f"action {index} {action} does not apply to the symbolic state it is executed in")
-            state = operator.apply(state)
-        return self._overridden(state, done)
+        applied where they were). Kept per prefix: the executor asks at every observation."""
+        key = (tuple(actions[:done]), len(self._overrides))
+        if key not in self._states:
+            state = frozenset(self.task.initial_state)
+            for index, action in enumerate(actions[:done]):
+                state = self._apply(self._overridden(state, index), action)
+                if state is None:
+                    raise SimError(f"action {index} {action} does not apply to the symbolic state it is executed in")
+            self._states[key] = self._overridden(state, done)
+        return self._states[key]
+
+    def _apply(self, state: frozenset[str], action: str) -> frozenset[str] | None:
+        """``state`` after ``action``, or None when the action does not apply to it."""
+        operator = self.operators.get(action)
+        return operator.apply(state) if operator is not None and operator.applicable(state) else None
 
     def _overridden(self, state: frozenset[str], index: int) -> frozenset[str]:
         for at, change in self._overrides:
@@ -155,7 +163,8 @@ class SymbolicSituation:
         robot = self.scene.robot.name
         for change in changes:
             facts.discard(f"(on {change.box} {change.expected})")
-            approach = {f for f in facts if fact_predicate(f).startswith("moved-to") and change.box in fact_arguments(f)}
+            approach = {f for f in facts
+                        if fact_predicate(f).startswith("moved-to") and change.box in fact_arguments(f)}
             if approach and f"(free {robot})" in facts:  # an approach to the box, abandoned: ready to move again
                 facts -= approach
                 facts.add(f"(ready-to-move {robot})")
@@ -199,19 +208,19 @@ class SymbolicSituation:
 
     def _reaches(self, state: frozenset[str], actions: Sequence[str], goals: frozenset[str]) -> bool:
         for action in actions:
-            operator = self.operators.get(action)
-            if operator is None or not operator.applicable(state):
+            state = self._apply(state, action)
+            if state is None:
                 return False
-            state = operator.apply(state)
         return goals <= state
 
     def _search_subtasks(self, observed: frozenset[str], kept: list[str], goals: frozenset[str]):
         """(the actions, the goals searched): each subtask keeps its planned actions where they reach its
         goals, and is searched again where not (in its planned actions' place, else at the end)."""
-        task = self._task(observed, goals)
-        actions: list[str | list[str]] = list(kept)
+        found_for: dict[str, list[str]] = {}  # the first planned action of a subtask searched again -> its new actions
+        dropped: set[str] = set()
+        appended: list[str] = []
         searched: list[str] = []
-        for subtask in decompose(task, observed):
+        for subtask in decompose(self._task(observed, goals), observed):
             names = {op.name for op in subtask.operators}
             mine = [a for a in kept if a in names]
             if self._reaches(subtask.initial_state, mine, subtask.goals):
@@ -220,14 +229,15 @@ class SymbolicSituation:
             if found is None:
                 raise SimError(f"no action sequence reaches {sorted(subtask.goals)} from the observed state")
             searched += sorted(subtask.goals)
-            spot = actions.index(mine[0]) if mine else len(actions)
-            actions = [a for a in actions if a not in mine]
-            actions.insert(min(spot, len(actions)), [op.name for op in found])
-        flat = [a for item in actions for a in (item if isinstance(item, list) else [item])]
-        if not self._reaches(observed, flat, goals):
+            dropped.update(mine)
+            if mine:
+                found_for[mine[0]] = [op.name for op in found]
+            else:
+                appended += [op.name for op in found]
+        actions = [new for a in kept for new in found_for.get(a, [] if a in dropped else [a])] + appended
+        if not self._reaches(observed, actions, goals):
             raise SimError("the subtasks searched again from the observed state do not reach the goals together")
-        return flat, searched
-
+        return actions, searched
 
 def _box(action: str) -> str | None:
     arguments = fact_arguments(action)
