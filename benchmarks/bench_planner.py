@@ -2,7 +2,9 @@
 
     .venv/bin/python benchmarks/bench_planner.py [--cases clutter clutter8 conveyor] [--config YAML] [--out DIR]
 
-Cases: ``clutter`` — the best clutter plan with stage-2 refinement (target 180 s); ``clutter8`` — the 8
+Cases: ``clutter`` — the best clutter plan with stage-2 refinement (target 180 s); ``clutter-no-collision``
+— the same without stage 2's collision avoidance (``collision: null``; the row after it prints the ratio
+of the two, target <= 1.5); ``clutter8`` — the 8
 best clutter plans, stage 1 only (DDP costs, no refinement; target 600 s; the authors' recorded run took
 4,179 s); ``conveyor`` — the conveyor plan with refinement (target 300 s). Each case is one `plan` call
 in this process (torch on one thread, as the planner runs), timed end to end. Prints a Markdown table
@@ -27,6 +29,7 @@ from sydebo.threads import set_library_threads
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {  # name: (scene, n_solutions, refine, target seconds, the authors' recorded seconds or None)
     "clutter": ("clutter", 1, True, 180.0, None),
+    "clutter-no-collision": ("clutter", 1, True, 180.0, None),
     "clutter8": ("clutter", 8, False, 600.0, 4179.0),
     "conveyor": ("conveyor", 1, True, 300.0, None),
 }
@@ -35,6 +38,8 @@ CASES = {  # name: (scene, n_solutions, refine, target seconds, the authors' rec
 def run_case(name: str, config: PlannerConfig, out: Path | None) -> dict:
     scene_name, k, refine, target, authors = CASES[name]
     config = dataclasses.replace(config, refine=refine)
+    if name.endswith("-no-collision"):
+        config = dataclasses.replace(config, collision=None)
     started = time.perf_counter()
     result = plan(load_scene(scene_name), n_solutions=k, config=config, seed=0)
     seconds = time.perf_counter() - started
@@ -69,8 +74,10 @@ def main() -> None:
               "DDP calls", "ADMM calls", "query s", "DDP s", "ADMM s")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
+    seconds = {}
     for name in args.cases:
         r = run_case(name, config, args.out)
+        seconds[name] = r["seconds"]
         cells = (r["case"], r["status"], r["plans"], r["actions"], f"{r['cost']:.6g}", f"{r['seconds']:.1f}",
                  f"{r['target']:.0f}", f"{r['ratio']:.2f}", "" if r["authors"] is None else f"{r['authors']:.0f}",
                  r["expanded"], r["ddp_calls"], r["admm_calls"], f"{r['t_query']:.1f}", f"{r['t_ddp']:.1f}",
@@ -78,6 +85,9 @@ def main() -> None:
         print("| " + " | ".join(str(c) for c in cells) + " |", flush=True)
         if "report" in r:
             print(f"  {r['case']}: {r['report']}", flush=True)
+    if {"clutter", "clutter-no-collision"} <= set(seconds):
+        ratio = seconds["clutter"] / seconds["clutter-no-collision"]
+        print(f"clutter with collision avoidance / without: {ratio:.2f} (target <= 1.5)")
 
 
 if __name__ == "__main__":

@@ -361,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--overwrite", action="store_true", help="replace the run that --out holds")
     demo.set_defaults(handler=cmd_demo)
     planner = sub.add_parser("plan", help="plan a scene with the bilevel planner and write its run folder")
-    planner.add_argument("scene", help="clutter, conveyor or a scene YAML file")
+    planner.add_argument("scene", help="a scene of data/scenes (clutter, conveyor, wall_between_tables, ...) or a scene YAML file")
     planner.add_argument("--solutions", type=checked(int, "at_least_one"), default=1, help="K best plans (default 1)")
     planner.add_argument("--no-decompose", action="store_true", help="one search over the whole task")
     planner.add_argument("--seed", type=checked(int, "seed"), default=0, help="seed of the IK restarts")

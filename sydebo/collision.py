@@ -324,8 +324,8 @@ class ObstacleSet:
 
 def scene_obstacles(scene: Scene, box_poses: Mapping[str, torch.Tensor] | None = None, time=0.0,
                     exclude: Sequence[str] = (), dtype=torch.float64, device="cpu") -> ObstacleSet:
-    """The scene's solids as obstacles, in this order: tables, belt, bin parts (``{bin}_{part}``), boxes,
-    the scene's ``obstacles``; none of the names in ``exclude``.
+    """The scene's solids as obstacles, in this order: tables (from the floor up, `Table.column`), the belt
+    (its slab), bin parts (``{bin}_{part}``), boxes, the scene's ``obstacles``; none of the names in ``exclude``.
 
     A box is at ``box_poses[name]`` ([..., 7]: position, then the unit quaternion w, x, y, z) when given,
     else where the scene has it at ``time`` (s; a float or [K] times: belt boxes move with the belt,
@@ -339,8 +339,10 @@ def scene_obstacles(scene: Scene, box_poses: Mapping[str, torch.Tensor] | None =
     def fixed(name: str, solid) -> None:
         entries.append((name, torch.tensor(solid.centre, **to), _yaw_rotation(solid.yaw, **to), solid.size))
 
-    for surface in scene.surfaces():
-        fixed(surface.name, surface.solid())
+    for table in scene.tables:
+        fixed(table.name, table.column())
+    if scene.belt is not None:
+        fixed(scene.belt.name, scene.belt.solid())
     for bin_ in scene.bins:
         turn, origin = _yaw_rotation(bin_.yaw, **to), torch.tensor((*bin_.centre, bin_.bottom_z), **to)
         for part, solid in bin_.parts().items():

@@ -176,6 +176,11 @@ class Table(Surface):
 
     role: TableRole
 
+    def column(self) -> OrientedBox:
+        """The table as one solid from the floor (z = 0) to its top: what the arm must keep clear of (nothing
+        reaches under a table, and a thin slab lets a sphere pushed halfway into it out through its underside)."""
+        return OrientedBox((*self.centre, self.top_z / 2), (*self.size, self.top_z), self.yaw)
+
 
 @dataclass(frozen=True, kw_only=True)
 class Belt(Surface):

@@ -1,4 +1,4 @@
-"""Viewer: meshcat scenes of the robot, tables, belt, bins and boxes, and plan replays.
+"""Viewer: meshcat scenes of the robot, tables, belt, bins, obstacles and boxes, and plan replays.
 
 * `write_replay_html(run, scene, path)` writes a standalone ``replay.html`` (meshcat's static page:
   the viewer's JavaScript and every drawing command inline, no server, no network) with the plan as
@@ -46,6 +46,8 @@ from .trajectory import as_rundata
 TABLE_COLOUR = 0x9b7653
 BELT_COLOUR = 0x303030
 BIN_COLOUR = 0x8a8f99
+OBSTACLE_COLOUR = 0xa6a6a6
+OBSTACLE_OPACITY = 0.7  # the arm behind a pillar stays in sight
 BOX_COLOURS = {"red": 0xd62020, "black": 0x1a1a1a}
 DEFAULT_LINK_COLOUR = 0x888888  # a URDF visual without a material
 GHOST_OPACITY = 0.3  # the plan drawn beside what the simulator did
@@ -183,6 +185,11 @@ def build_scene(vis, scene, robot: RobotModel | None = None, q=None, config: Rep
             node = root["bins"][bin_.name][part]
             node.set_object(g.Box(list(solid.size)), g.MeshLambertMaterial(color=BIN_COLOUR))
             node.set_transform(base @ yaw_pose(solid.centre))
+    for obstacle in scene.obstacles:
+        solid = obstacle.solid()
+        node = root["obstacles"][obstacle.name]
+        node.set_object(g.Box(list(solid.size)), _material(OBSTACLE_COLOUR, OBSTACLE_OPACITY))
+        node.set_transform(yaw_pose(solid.centre, solid.yaw))
     _draw_boxes(root["boxes"], scene)
     q = np.zeros(robot.nq) if q is None else np.asarray(q, dtype=float)
     for link, transform in playback.link_poses(robot, scene, q[None]).items():

@@ -60,6 +60,17 @@ def two_box_scene():
 
 
 @pytest.fixture(scope="session")
+def pillar_scene():
+    """The clutter scene with one obstacle: a yawed pillar standing on the goal table."""
+    import dataclasses
+
+    from sydebo.scenes import Obstacle, load_scene
+
+    pillar = Obstacle(name="pillar", centre=(0.0, 0.9, 0.836), size=(0.2, 0.12, 0.2), yaw=0.3)
+    return dataclasses.replace(load_scene("clutter"), obstacles=(pillar,))
+
+
+@pytest.fixture(scope="session")
 def two_box_plan(two_box_scene, robot):
     """The two-box scene planned and refined with planner_quick.yaml (8 actions; about 20 s on 2 cores).
     Shared by every test that needs a refined plan: treat it as read-only."""

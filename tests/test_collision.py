@@ -22,6 +22,8 @@ from sydebo.trajectory import RunData, Segment
 
 coal = pytest.importorskip("coal")
 pinocchio = pytest.importorskip("pinocchio")
+import coal_oracle  # noqa: E402
+from coal_oracle import coal_distance, coal_transform, pin_placements  # noqa: E402
 
 CLUTTER, CONVEYOR = load_scene("clutter"), load_scene("conveyor")
 
@@ -32,30 +34,7 @@ CLUTTER, CONVEYOR = load_scene("clutter"), load_scene("conveyor")
 
 @pytest.fixture(scope="module")
 def pin_geometry(robot):
-    model = pinocchio.buildModelFromUrdf(robot.urdf_path)
-    geometry = pinocchio.buildGeomFromUrdf(model, robot.urdf_path, pinocchio.GeometryType.COLLISION)
-    return model, geometry
-
-
-def pin_placements(pin_geometry, q: np.ndarray, base: np.ndarray) -> list[np.ndarray]:
-    """World poses [4, 4] of every URDF collision element at q, placed by Pinocchio."""
-    model, geometry = pin_geometry
-    data, geometry_data = model.createData(), geometry.createData()
-    pinocchio.updateGeometryPlacements(model, data, geometry, geometry_data, q)
-    return [base @ placement.homogeneous for placement in geometry_data.oMg]
-
-
-def coal_transform(pose: np.ndarray):
-    return coal.Transform3s(np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3]))
-
-
-REQUEST = coal.DistanceRequest()
-REQUEST.enable_signed_distance = True
-
-
-def coal_distance(shape_a, placement_a, shape_b, placement_b) -> float:
-    """coal's signed distance between two shapes at two `coal.Transform3s` placements."""
-    return coal.distance(shape_a, placement_a, shape_b, placement_b, REQUEST, coal.DistanceResult())
+    return coal_oracle.pin_geometry(robot)
 
 
 def obstacle_poses(obstacles: ObstacleSet) -> list[tuple[object, object]]:
@@ -347,8 +326,9 @@ def test_scene_obstacles_are_the_scenes_solids():
     moved = scene_obstacles(CONVEYOR, {"box_0": pose}, exclude=("box_1",))
     assert "box_1" not in moved.names and moved.centre[moved.index("box_0")].tolist() == pytest.approx([0.1, 0.2, 0.3])
     assert moved.rotation[moved.index("box_0")][:2, 0].tolist() == pytest.approx([math.cos(0.4), math.sin(0.4)])
-    tables = scene_obstacles(CLUTTER)
-    assert tables.centre[tables.index("table_0")].tolist() == pytest.approx([0.7112, 0.0, 0.736 - 0.01])
+    tables = scene_obstacles(CLUTTER)  # a table is solid from the floor to its top
+    assert tables.centre[tables.index("table_0")].tolist() == pytest.approx([0.7112, 0.0, 0.736 / 2])
+    assert tables.size[tables.index("table_0")].tolist() == pytest.approx([0.7112, 0.762, 0.736])
 
 
 def test_bin_parts_are_the_simulators_geometry():

@@ -1,6 +1,10 @@
-"""Viewer: the replay page renders the scene in headless Chromium; replay rules; the live server."""
+"""Viewer: the replay page renders the scene in headless Chromium and draws the obstacles; replay rules;
+the live server."""
 
+import base64
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -54,6 +58,25 @@ def test_conveyor_scene_page(tmp_path):
     page = viz.write_scene_html(scene, tmp_path / "scene.html", q=Q0)
     counts = colour_pixels(screenshot(page, tmp_path / "scene.png"))
     assert counts["orange"] > 500 and counts["red"] > 20, counts
+
+
+def test_replay_draws_the_obstacles(pillar_scene, tmp_path):
+    """The page's drawing commands put each obstacle in the scene as a box of its size at its pose."""
+    import umsgpack
+
+    (pillar,) = pillar_scene.obstacles
+    run = RunData([moving_segment(Q0, Q1, 0.0, 1.0)])
+    page = viz.write_replay_html(run, pillar_scene, tmp_path / "replay.html", viz.ReplayConfig(play=False))
+    commands = [umsgpack.unpackb(base64.b64decode(data)) for data in
+                re.findall(r'fetch\("data:application/octet-binary;base64,([^"]+)"\)', page.read_text())]
+    drawn = {c["type"]: c for c in commands if c.get("path") == "/meshcat/sydebo/obstacles/pillar"}
+    (geometry,) = drawn["set_object"]["object"]["geometries"]
+    assert geometry["type"] == "BoxGeometry"
+    assert [geometry["width"], geometry["height"], geometry["depth"]] == pytest.approx(pillar.size)
+    pose = np.array(drawn["set_transform"]["matrix"]).reshape(4, 4).T  # meshcat's matrices are column-major
+    c, s = math.cos(pillar.yaw), math.sin(pillar.yaw)
+    np.testing.assert_allclose(pose[:3, :3], [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(pose[:, 3], [*pillar.centre, 1.0], atol=1e-12)
 
 
 def test_bad_input():

@@ -9,6 +9,8 @@ admm:                     # stage 2 (sydebo.to.ADMMOptions), paper tolerances
   max_iterations: 200
   eps_abs: 1.0e-4
   eps_rel: 1.0e-4
+collision:                # stage 2's collision avoidance (sydebo.planner.CollisionConfig); null: none
+  margin: 0.005           # m, every active pair at every knot
 search:                   # sydebo.search.SearchConfig
   node_budget: 2000
   time_budget: 600.0

@@ -8,9 +8,9 @@ optimisation, subtask by subtask. Where each step lives, in the order a plan is 
                                           (interaction, N) group; g = parent.g + J_path + J_discrete
       stage2.refine_path                  at a goal: DDP-ADMM of every segment of the path, chained, warm-
                                           started from stage 1; a rejected path sends the search on
+        avoidance.Geometries              a piece's collision geometry: its constraint and its check
         pieces.refine_segment             a free or carrying piece (the held box merged into the arm)
         push.refine_push                  a push stroke in the push contact mode (friction cone)
-        stage2.clearance                  the refined piece's clearance of the scene
       assembly.action_segment             one trajectory Segment per action: boxes moved, wrenches λ
     -> results.Plan                       a sydebo.trajectory.RunData plus costs, subtasks, statistics
 
@@ -24,10 +24,10 @@ the same segments. A run folder holds a plan: `sydebo.records.save_plan` / `load
 docs/planner.md.
 """
 
-from .config import CARRYING, STAGE2_CONTACT_MODES, STAND_IN_MODES, PlannerConfig, resolve_to_modes
+from .config import CARRYING, STAGE2_CONTACT_MODES, STAND_IN_MODES, CollisionConfig, PlannerConfig, resolve_to_modes
 from .plan import make_query, plan, query_settings
 from .results import EdgeSolution, Payload, Plan, ProgressFn, PushContact, SegmentSolution, Telemetry
 
-__all__ = ["CARRYING", "EdgeSolution", "Payload", "Plan", "PlannerConfig", "ProgressFn", "PushContact",
+__all__ = ["CARRYING", "CollisionConfig", "EdgeSolution", "Payload", "Plan", "PlannerConfig", "ProgressFn", "PushContact",
            "STAGE2_CONTACT_MODES", "STAND_IN_MODES", "SegmentSolution", "Telemetry", "make_query", "plan", "query_settings",
            "resolve_to_modes"]

@@ -12,6 +12,8 @@ from ..robot import RobotModel
 from ..search import SearchConfig
 from ..to import MODES as TO_MODES
 from ..to import ADMMOptions, DDPOptions
+from ..to.blocks import RHO_POSITION
+from ..to.collision_block import DEFAULT_MARGIN, DEFAULT_REACH
 from ..trajectory import CARRYING
 
 # The optimiser mode each query interaction is solved in where its own mode is not built: stage 1 batches
@@ -26,6 +28,30 @@ STAGE2_ADMM_ITERATIONS = 1000
 
 
 @dataclasses.dataclass(frozen=True)
+class CollisionConfig:
+    """Collision avoidance in stage 2. ``margin`` (m): the least distance every active pair keeps, at
+    every knot. ``block``: the DDP-ADMM collision block (off: refined pieces are only checked, so a
+    piece whose warm start collides is rejected). ``reach`` (m): the block holds the pairs that come within
+    this of their required distance in the warm start (the others are checked afterwards, and a piece that
+    comes too close through one of them is solved once more with it). ``rho``: the block's penalty.
+    ``stage1_weight`` (1/m^2): stage 1's soft collision cost, added to each edge's cost: the weight times
+    sum_k sum_p max(0, r_p - d_p(q_k))^2 over every ``stage1_stride``-th knot of the stage-1 solution, r_p
+    being ``stage1_distance`` or less where a piece's first or last knot has less (0, the default: the
+    paper's stage-1 costs, the DDP cost J only)."""
+
+    margin: float = setting("non_negative", default=DEFAULT_MARGIN)
+    block: bool = True
+    reach: float = setting("non_negative", default=DEFAULT_REACH)
+    rho: float = setting("positive", default=RHO_POSITION)
+    stage1_weight: float = setting("non_negative", default=0.0)
+    stage1_distance: float = setting("non_negative", default=0.03)
+    stage1_stride: int = setting("at_least_one", default=4)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """Planner settings (YAML: `load` a file, or ``PlannerConfig.from_dict(mapping)``).
 
@@ -37,12 +63,16 @@ class PlannerConfig:
     ``dt`` / ``knots_per_segment``: override the query's discretisation (quick runs: dt 0.05).
     ``push_admm_iterations``: stage 2's ADMM iteration cap for push strokes (the rest of ``admm``
     applies): the contact force converges more slowly than free motion (docs/planner.md).
+    ``collision``: stage 2's collision avoidance (`CollisionConfig`; null: none, the refined pieces are
+    neither constrained nor checked, only the query's height test of its straight paths applies: the
+    baseline the collision constraint's cost is measured against).
     """
 
     search: SearchConfig = SearchConfig()
     ddp: DDPOptions = DDPOptions()
     admm: ADMMOptions = ADMMOptions(max_iterations=STAGE2_ADMM_ITERATIONS)
     push_admm_iterations: int = setting("at_least_one", default=1000)
+    collision: CollisionConfig | None = CollisionConfig()
     refine: bool = True
     query: str | None = None
     dt: float | None = setting("positive", default=None)

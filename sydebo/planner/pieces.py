@@ -18,6 +18,7 @@ from ..query import GeometricQuery
 from ..robot import PlanningLimits, RobotModel, with_payload
 from ..scenes import box_body
 from ..to import ADMMOptions, OCProblem, cubic_warm_start, default_blocks, solve_admm
+from ..to.collision_block import CollisionConstraint, solve_admm_avoiding
 from ..to.contact import ContactConfig, contact_blocks
 from .results import Payload, SegmentSolution, Telemetry
 
@@ -100,9 +101,15 @@ def residual_histories(result) -> dict[str, np.ndarray]:
 
 
 def admm(problem: OCProblem, x_init: torch.Tensor, u_init: torch.Tensor, blocks, options: ADMMOptions,
-         telemetry: Telemetry, solver=solve_admm):
-    """One counted DDP-ADMM solve of a one-problem batch from the warm start (x_init, u_init)."""
-    result = solver(problem, list(blocks), options, x_init=x_init[None], u_init=u_init[None])
+         telemetry: Telemetry, solver=solve_admm, constraint: CollisionConstraint | None = None):
+    """One counted DDP-ADMM solve of a one-problem batch from the warm start (x_init, u_init); with a
+    collision ``constraint``, by sequential convex programming (`sydebo.to.collision_block.solve_admm_avoiding`)."""
+    if constraint is None:
+        result = solver(problem, list(blocks), options, x_init=x_init[None], u_init=u_init[None])
+    else:
+        result = solve_admm_avoiding(problem, list(blocks), constraint, options, x_init=x_init[None],
+                                     u_init=u_init[None], solver=solver)
+        telemetry.counts["stage2_collision_linearisations"] += int(result.timings["linearisations"])
     telemetry.counts["stage2_admm_calls"] += 1
     telemetry.counts["stage2_admm_iterations"] += int(result.admm_iterations[0])
     return result
@@ -117,21 +124,24 @@ def _status(problem: OCProblem, result) -> str:
 
 
 def refine_segment(piece: SegmentSolution, x0: torch.Tensor, robot: RobotModel, options: ADMMOptions,
-                   blocks: Stage2Blocks, telemetry: Telemetry, payload: Payload | None = None) -> SegmentSolution:
+                   blocks: Stage2Blocks, telemetry: Telemetry, payload: Payload | None = None,
+                   constraint: CollisionConstraint | None = None) -> SegmentSolution:
     """DDP-ADMM of one arm segment from ``x0`` (module docstring). ``payload``: the arm with the held box
-    merged in, for carrying pieces, which are solved within the contact limits."""
+    merged in, for carrying pieces, which are solved within the contact limits. ``constraint``: the
+    piece's collision constraint."""
     segment = piece.segment
     model = payload.model if payload is not None else robot
     piece_blocks, limits = (blocks.carrying, blocks.contact_limits) if payload is not None else (blocks.free, None)
     problem = OCProblem(model, x0, segment.x_goal, segment.N, segment.dt, mode=piece.to_mode)
     x_init = piece.x.clone()
     x_init[0] = x0  # the stage-1 solution started at the query's nominal state
-    result = admm(problem, x_init, piece.u, piece_blocks, options, telemetry)
+    result = admm(problem, x_init, piece.u, piece_blocks, options, telemetry, constraint=constraint)
     warm_start, status = "stage1", _status(problem, result)
     if status != "converged" and set(problem.state_layout) == {"q", "qd"}:
         telemetry.counts["stage2_cubic_restarts"] += 1
         x_cubic, u_cubic = cubic_warm_start(problem)
-        result, warm_start = admm(problem, x_cubic[0], u_cubic[0], piece_blocks, options, telemetry), "cubic"
+        result = admm(problem, x_cubic[0], u_cubic[0], piece_blocks, options, telemetry, constraint=constraint)
+        warm_start = "cubic"
         status = _status(problem, result)
     return SegmentSolution(segment, piece.to_mode, result.x[0], result.u[0], float(result.cost[0]), status,
                            float(result.defect[0]), int(result.admm_iterations[0]), residual_histories(result),

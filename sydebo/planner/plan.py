@@ -19,7 +19,6 @@ from ..symbolic.errors import SymbolicError
 from ..threads import on_library_threads
 from .assembly import solution_segments
 from .config import PlannerConfig, resolve_to_modes
-from .pieces import Payloads, Stage2Blocks
 from .results import Plan, ProgressFn, Telemetry
 from .stage1 import edge_costs
 from .stage2 import Refinement, refine_path
@@ -114,11 +113,12 @@ def _search(task, query: GeometricQuery, config: PlannerConfig, n_solutions: int
     """The searches run ([(subtask, result)]), the candidate plans [(subtasks, solutions, cost)] and the
     overall status."""
     robot = query.robot
+    stage2 = Refinement.for_query(query, config)
+    collision = (config.collision, stage2.geometries) if config.collision is not None else None
     costs = functools.partial(edge_costs, query=query, modes=resolve_to_modes(robot, 1), options=config.ddp,
-                              telemetry=telemetry)
+                              telemetry=telemetry, collision=collision)
     refine = None
     if config.refine:
-        stage2 = Refinement(query, config, resolve_to_modes(robot, 2), Stage2Blocks.for_robot(robot), Payloads(query))
         refine = functools.partial(refine_path, stage2=stage2, telemetry=telemetry)
     search_config = dataclasses.replace(config.search, n_solutions=n_solutions)
     root = Root(query.initial_state())

@@ -23,6 +23,7 @@ from ..scenes import box_body
 from ..to import MODES as TO_MODES
 from ..to import ADMMOptions, OCProblem, cubic_warm_start
 from ..to.contact import FrictionConeBlock, gripper_point, push_problem, solve_contact
+from ..to.collision_block import CollisionConstraint
 from ..to.problem import PAPER_Q, PAPER_QF
 from .pieces import Stage2Blocks, admm, limit_excess, residual_histories
 from .results import PushContact, SegmentSolution, Telemetry
@@ -98,9 +99,11 @@ def _stroke_problem(piece: SegmentSolution, x0: torch.Tensor, query: GeometricQu
 
 
 def refine_push(piece: SegmentSolution, x0: torch.Tensor, query: GeometricQuery, world, request: MotionRequest,
-                options: ADMMOptions, blocks: Stage2Blocks, telemetry: Telemetry) -> SegmentSolution:
+                options: ADMMOptions, blocks: Stage2Blocks, telemetry: Telemetry,
+                constraint: CollisionConstraint | None = None) -> SegmentSolution:
     """DDP-ADMM of a push stroke from the refined arm state ``x0`` (module docstring); ``world``: the world
-    before the action, ``request``: the push's query answer. Warm start: the stage-1 arm solution (free
+    before the action, ``request``: the push's query answer, ``constraint``: the stroke's collision
+    constraint. Warm start: the stage-1 arm solution (free
     motion) lifted to the push state (`lift_to_push`); if that does not converge, the cubic joint-space
     interpolation to the end pose, lifted the same way. x0's λ is 0: the gripper does not touch the box
     before the stroke (only intervals' forces are recorded)."""
@@ -108,14 +111,15 @@ def refine_push(piece: SegmentSolution, x0: torch.Tensor, query: GeometricQuery,
     problem, start, target = _stroke_problem(piece, x0, query, world, request)
     x_stage1 = piece.x.clone()
     x_stage1[0] = x0  # the stage-1 solution started at the query's nominal state
-    result = admm(problem, *lift_to_push(problem, x_stage1, piece.u), blocks.push, options, telemetry, solve_contact)
+    result = admm(problem, *lift_to_push(problem, x_stage1, piece.u), blocks.push, options, telemetry, solve_contact,
+                  constraint)
     warm_start = "stage1"
     if result.status[0] != "converged":
         telemetry.counts["stage2_cubic_restarts"] += 1
         arm = OCProblem(robot, x0, problem.x_goal[0, :2 * robot.nq], piece.segment.N, piece.segment.dt)
         x_cubic, u_cubic = cubic_warm_start(arm)
         result = admm(problem, *lift_to_push(problem, x_cubic[0], u_cubic[0]), blocks.push, options, telemetry,
-                      solve_contact)
+                      solve_contact, constraint)
         warm_start = "cubic"
     contact = _push_contact(problem, result.x[0], piece.segment.box, start, target)
     arm_x = result.x[0][:, :2 * robot.nq]

@@ -70,7 +70,8 @@ class SegmentSolution:
     warm_start: str | None = None  # stage 2: "stage1" or "cubic"
     payload: Payload | None = None  # stage 2 of a carrying piece: the arm with the held box merged in
     contact: PushContact | None = None  # stage 2 of a push stroke: the push mode's box and contact force
-    clearance: Mapping[str, Any] | None = None  # stage 2: the knots' least clearance (`stage2.clearance`)
+    clearance: Mapping[str, Any] | None = None  # stage 2: the pair closest to its bound (`stage2._avoiding`)
+    collision_cost: float = 0.0  # stage 1: the soft collision cost (`CollisionConfig.stage1_weight`), in the edge's cost
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,7 +85,7 @@ class EdgeSolution:
 
     @property
     def cost(self) -> float:
-        return float(sum(s.cost for s in self.segments))
+        return float(sum(s.cost + s.collision_cost for s in self.segments))
 
 
 @dataclasses.dataclass
@@ -99,8 +100,9 @@ class Telemetry:
     counts: dict[str, int] = dataclasses.field(default_factory=lambda: {
         "stage1_ddp_calls": 0, "stage1_problems": 0, "stage1_largest_batch": 0, "stage1_diverged": 0,
         "stage1_unconverged_edges": 0, "stage1_unconverged_segments": 0,
-        "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0, "stage2_cubic_restarts": 0})
-    times: dict[str, float] = dataclasses.field(default_factory=lambda: {"query": 0.0, "stage1_ddp": 0.0,
+        "stage2_admm_calls": 0, "stage2_admm_iterations": 0, "stage2_rejections": 0, "stage2_cubic_restarts": 0,
+        "stage2_collision_linearisations": 0, "stage2_collision_resolves": 0})
+    times: dict[str, float] = dataclasses.field(default_factory=lambda: {"query": 0.0, "stage1_ddp": 0.0, "stage1_collision": 0.0,
                                                                           "stage2_admm": 0.0})
     searches: int = 0
 

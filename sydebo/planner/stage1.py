@@ -5,19 +5,25 @@ J_path of a child is the sum of its segments' costs."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Mapping
+
+import numpy as np
 
 from ..query import GeometricQuery, batch_segments
 from ..search import EdgeCost
 from ..to import DDPOptions, OCProblem, solve_ddp
+from .avoidance import Geometries, soft_cost
+from .config import CollisionConfig
 from .results import EdgeSolution, SegmentSolution, Telemetry
 
 
 def edge_costs(parent, operators, query: GeometricQuery, modes: Mapping[str, str], options: DDPOptions,
-               telemetry: Telemetry) -> list[EdgeCost]:
+               telemetry: Telemetry, collision: tuple[CollisionConfig, Geometries] | None = None) -> list[EdgeCost]:
     """The search's ``edge_costs(parent, operators)`` (`sydebo.search`): one `EdgeCost` per operator, in
     order, with an `EdgeSolution` payload and the (world, robot) state after the action, or the reason
-    the child is pruned (IK, a diverged DDP). ``modes``: interaction -> optimiser mode in stage 1."""
+    the child is pruned (IK, a diverged DDP). ``modes``: interaction -> optimiser mode in stage 1.
+    ``collision``: (the settings, the pieces' geometry) of the soft collision cost, when its weight is > 0."""
     if parent.parent is None:
         telemetry.searches += 1
         telemetry.emit("search_start", search=telemetry.searches, children=len(operators))
@@ -27,6 +33,9 @@ def edge_costs(parent, operators, query: GeometricQuery, modes: Mapping[str, str
     alive = [r for r in requests if r.feasible]
     with telemetry.timed("stage1_ddp"):
         solved = _solve_batches(alive, query, modes, options, telemetry)
+    if collision is not None and collision[0].stage1_weight > 0:
+        with telemetry.timed("stage1_collision"):
+            solved = _with_collision_costs(solved, alive, world, *collision)
     answers = _answers(requests, solved, telemetry)
     telemetry.emit("expand", depth=parent.depth, action=parent.action.name if parent.action else None, g=parent.g,
                    children=len(requests), feasible=len(alive))
@@ -48,6 +57,20 @@ def _solve_batches(alive, query: GeometricQuery, modes, options: DDPOptions, tel
             solved[r, s] = SegmentSolution(alive[r].segments[s], to_mode, result.x[row], result.u[row],
                                            float(result.cost[row]), result.status[row], float(result.defect[row]))
     return solved
+
+
+def _with_collision_costs(solved, alive, world, config: CollisionConfig, geometries: Geometries):
+    """Every solved piece with its soft collision cost (`avoidance.soft_cost` on every
+    ``stage1_stride``-th knot and the last), in the world before its action."""
+    costed = {}
+    for (r, s), piece in solved.items():
+        knots = np.unique(np.append(np.arange(0, piece.segment.N + 1, config.stage1_stride), piece.segment.N))
+        carried = alive[r].world.held or world.held
+        geometry = geometries(piece.segment, world, carried, knots=knots)
+        q = piece.x[knots, :geometry.model.robot.nq]
+        cost = soft_cost(geometry, q, config.stage1_distance, config.stage1_weight)
+        costed[r, s] = dataclasses.replace(piece, collision_cost=cost)
+    return costed
 
 
 def _answers(requests, solved, telemetry: Telemetry) -> list[EdgeCost]:

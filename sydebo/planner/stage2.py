@@ -3,41 +3,46 @@
 Every segment of the path is solved by DDP-ADMM in order, each from the refined end of the one before
 (so the plan is continuous), warm-started from stage 1: free pieces and carrying pieces (the held box
 merged into the arm) by `pieces.refine_segment`, a push stroke in its contact mode by
-`push.refine_push`. A refined piece is then checked for clearance (`clearance`). A piece that cannot
-meet its velocity box, does not converge, starts outside a limit box or comes too close to the scene
-rejects the path with the reason; the search then goes on to the next-best goal (the paper's fallback).
+`push.refine_push`, each with its collision block (`avoidance`), and then checked against the scene with every
+pair of the collision model. A piece that cannot meet its velocity box, does not converge, starts outside a
+limit box or comes closer to the scene than the margin rejects the path with the reason (link, obstacle,
+time); the search then goes on to the next-best goal (the paper's fallback).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import torch
 
 from ..query import GeometricQuery
-from ..query.clearance import left_out
 from ..search import RefineResult
-from .config import CARRYING, PlannerConfig
+from .avoidance import Geometries, PieceGeometry
+from .config import CARRYING, PlannerConfig, resolve_to_modes
 from .pieces import Payloads, Stage2Blocks, refine_segment, too_short
 from .push import refine_push
 from .results import EdgeSolution, SegmentSolution, Telemetry
-
-# How far (m) a refined piece may come below its allowed clearance: the arm drifts up to 2.9 mm while the
-# fingers open on a placed box (measured on the clutter plan's releases).
-CLEARANCE_TOLERANCE = 0.005
 
 
 @dataclasses.dataclass(frozen=True)
 class Refinement:
     """What stage 2 works with: the query, the settings, the optimiser's mode per interaction
-    (``modes``, `config.resolve_to_modes` at stage 2), the projection blocks and the payload models."""
+    (``modes``, `config.resolve_to_modes` at stage 2), the projection blocks, the payload models and the
+    pieces' collision geometry."""
 
     query: GeometricQuery
     config: PlannerConfig
     modes: dict[str, str]
     blocks: Stage2Blocks
     payloads: Payloads
+    geometries: Geometries
+
+    @classmethod
+    def for_query(cls, query: GeometricQuery, config: PlannerConfig) -> "Refinement":
+        """Stage 2 of ``query``'s scene and robot with ``config``."""
+        robot = query.robot
+        return cls(query, config, resolve_to_modes(robot, 2), Stage2Blocks.for_robot(robot), Payloads(query),
+                   Geometries(query))
 
 
 def refine_path(path, stage2: Refinement, telemetry: Telemetry) -> RefineResult:
@@ -76,69 +81,71 @@ def _refine_edge(parent, node, x: torch.Tensor, stage2: Refinement, telemetry: T
         short = too_short(stage2.query.robot, piece.segment, x)
         if short:
             return None, f"{where}: infeasible: {short}"
-        refined = _refine_piece(piece, x, carried, world, stage1, stage2, telemetry)
+        refined, close = _avoiding(piece, x, carried, world, stage1, stage2, telemetry)
         if refined.status != "converged":
             return None, f"{where}: DDP-ADMM ended {refined.status}"
-        refined = dataclasses.replace(refined, clearance=clearance(refined, world, stage2.query))
-        close = too_close(refined)
-        if close:
-            return None, f"{where}: {close}"
+        if close is not None:
+            return None, f"{where}: {_too_close(close)}"
         pieces.append(refined)
         x = refined.x[-1]
     return EdgeSolution(stage1.request, tuple(pieces), stage=2), None
 
 
+def _is_stroke(piece: SegmentSolution, stage2: Refinement) -> bool:
+    return stage2.modes[piece.segment.interaction] == "push" and piece.segment.box is not None
+
+
+def _avoiding(piece: SegmentSolution, x: torch.Tensor, carried, world, stage1: EdgeSolution, stage2: Refinement,
+              telemetry: Telemetry) -> tuple[SegmentSolution, dict | None]:
+    """The piece refined with its collision constraint, and checked with every pair: (the refined piece,
+    its closest pair inside the margin or None). A piece that comes too close through pairs its constraint
+    did not hold (farther than ``reach`` in the warm start) is solved once more with them."""
+    collision, nq = stage2.config.collision, stage2.query.robot.nq
+    if collision is None:  # no collision avoidance in stage 2: the query's pre-filter only
+        return _refine_piece(piece, x, carried, world, stage1, stage2, telemetry), None
+    geometry = stage2.geometries(piece.segment, world, carried, pushed=_is_stroke(piece, stage2))
+    warm = piece.x[:, :nq].clone()
+    warm[0] = x[:nq]
+    keep = None
+    for _ in range(2):
+        constraint = geometry.constraint(warm, collision, keep) if collision.block else None
+        refined = _refine_piece(piece, x, carried, world, stage1, stage2, telemetry, constraint)
+        record, inside = geometry.check(refined.x[:, :nq], collision.margin)
+        refined = dataclasses.replace(refined, clearance=record)
+        close = record if bool(inside.any()) else None
+        held = _held_pairs(constraint, geometry)
+        if close is None or constraint is None or not (inside & ~held).any():
+            return refined, close
+        keep = inside | held
+        telemetry.counts["stage2_collision_resolves"] += 1
+    return refined, close
+
+
+def _held_pairs(constraint, geometry: PieceGeometry) -> torch.Tensor:
+    """[P] bool: the geometry's pairs that ``constraint`` (or None) holds."""
+    if constraint is None:
+        return torch.zeros(len(geometry.pairs.part), dtype=torch.bool)
+    chosen = {(int(s), int(o)) for s, o in zip(constraint.pairs.sphere, constraint.pairs.obstacle)}
+    return torch.tensor([(int(s), int(o)) in chosen for s, o in zip(geometry.pairs.sphere, geometry.pairs.obstacle)],
+                        dtype=torch.bool)
+
+
 def _refine_piece(piece: SegmentSolution, x: torch.Tensor, carried, world, stage1: EdgeSolution, stage2: Refinement,
-                  telemetry: Telemetry) -> SegmentSolution:
+                  telemetry: Telemetry, constraint=None) -> SegmentSolution:
     """A push stroke in its contact mode; any other piece as arm motion, carrying the held box if any."""
     config, interaction = stage2.config, piece.segment.interaction
-    if stage2.modes[interaction] == "push" and piece.segment.box is not None:
+    if _is_stroke(piece, stage2):
         options = dataclasses.replace(config.admm, max_iterations=config.push_admm_iterations)
-        return refine_push(piece, x, stage2.query, world, stage1.request, options, stage2.blocks, telemetry)
+        return refine_push(piece, x, stage2.query, world, stage1.request, options, stage2.blocks, telemetry, constraint)
     payload = stage2.payloads(carried) if carried is not None and interaction in CARRYING else None
-    return refine_segment(piece, x, stage2.query.robot, config.admm, stage2.blocks, telemetry, payload)
+    return refine_segment(piece, x, stage2.query.robot, config.admm, stage2.blocks, telemetry, payload, constraint)
 
 
-def clearance(refined: SegmentSolution, world, query: GeometricQuery) -> dict[str, Any] | None:
-    """How close a refined piece's knots come to the scene (`GeometricQuery.clearance`: the gripper's hull
-    and, in hold/throw pieces, the held box, over tables, the belt, bin rims and other boxes' tops;
-    ``world``: the world before the action): the least clearance (m) with its obstacle, part, world
-    point and time, and the least it may be (``allowed``, `too_close`). None without a clearance config
-    or when no knot is over an obstacle.
-
-    Allowed: the query's margin on the moves whose straight joint paths it checks (``MotionSegment.checked``:
-    transfer moves, transits, the throw's pieces), 0 on the others (they leave or reach a contact: a
-    lift, a descent to a grasp or placement, a gripper action), and never more than the piece's own first
-    or last knot has (a lift starts with the box on the table, a placement ends 5 mm above it), less
-    ``CLEARANCE_TOLERANCE``. The refined trajectory is not the query's straight joint path (velocity
-    boxes, warm starts), so it is checked again here (docs/planner.md)."""
-    if query.config.clearance is None:
-        return None
-    s = refined.segment
-    held = world.held if s.interaction in CARRYING else None
-    poses = query.tcp_pose(refined.x[:, :query.robot.nq])
-    t0, t1 = s.t_start, s.t_start + s.duration
-
-    def lowest(subset):
-        return query.clearance(subset, world, t0, t1, held, exclude=left_out(s.box, s.clears_own_box))
-
-    gap, obstacle, point, part, knot = lowest(poses)
-    if obstacle is None:
-        return None
-    required = query.config.clearance.margin if s.checked else 0.0
-    allowed = min(required, lowest(poses[:1])[0], lowest(poses[-1:])[0]) - CLEARANCE_TOLERANCE
-    return {"clearance": gap, "allowed": allowed, "obstacle": obstacle, "part": part,
-            "point": [float(v) for v in point], "t": t0 + knot * s.dt}
-
-
-def too_close(piece: SegmentSolution) -> str | None:
-    """Why a refined piece passes too close to the scene (`clearance`), or None."""
-    c = piece.clearance
-    if c is None or c["clearance"] >= c["allowed"]:
-        return None
-    where = ", ".join(f"{v:.3f}" for v in c["point"])
-    return (f"{c['part']} comes within {c['clearance']:.3f} m of {c['obstacle']} at t = {c['t']:.2f} s (world {where}; "
-            f"allowed {c['allowed']:.3f} m, refined trajectory)")
+def _too_close(close: dict) -> str:
+    """Why a refined piece was rejected: the part, the obstacle, the distance, the time."""
+    return (f"{close['part']} comes within {1000 * close['clearance']:.1f} mm of {close['obstacle']} at "
+            f"t = {close['t']:.2f} s (at least {1000 * close['allowed']:.1f} mm required; collision model, refined "
+            f"trajectory)")
 
 
 def _reject(path, reason: str, telemetry: Telemetry) -> RefineResult:

@@ -62,7 +62,7 @@ import pandas as pd
 import torch
 
 from ..config import setting, validate
-from ..planner.stage2 import CLEARANCE_TOLERANCE
+from ..query.clearance import CLEARANCE_TOLERANCE
 from ..robot import load_robot
 from ..symbolic import fact_arguments, fact_predicate
 from ..threads import on_library_threads

@@ -19,13 +19,14 @@ touched it (in the true world: its disturbed start, carried by the disturbed bel
 each box's planned position (the plan's last recorded pose of a box it moves, else the scene's
 prediction: its scene pose, or where the belt takes it) against the simulated one.
 
-**Unintended contacts** are contacts of a robot geom with the scene (tables, belt, bins, floor) or with
-a box other than the ones its actions handle then: the box a segment holds, and the box named by a
-``grasp-*``, ``release``, ``throw`` or ``push`` action, from the segment's start to `RELEASE_GRACE`
-(0.1 s) after the next segment's start (so through a wait, the moment the box is let go, and after the
-plan's end). Contact between the same two geoms with breaks shorter than `CONTACT_MERGE_GAP` (20 ms)
-is one row: its start ``t`` and end ``t_end``, the deepest penetration
-``depth`` and the largest normal ``force`` (summed over the pair's contact points in a step).
+**Unintended contacts** are contacts of a robot geom with the scene (tables, belt, bins, obstacles,
+floor) or with a box other than the ones its actions handle then: the box a segment holds, and the box
+named by a ``grasp-*``, ``release``, ``throw`` or ``push`` action, from the segment's start to
+`RELEASE_GRACE` (0.1 s) after the next segment's start (so through a wait, the moment the box is let
+go, and after the plan's end); and every contact of a box with one of the scene's obstacles, which take
+no part in the task. Contact between the same two geoms with breaks shorter than `CONTACT_MERGE_GAP`
+(20 ms) is one row: its start ``t`` and end ``t_end``, the deepest penetration ``depth`` and the
+largest normal ``force`` (summed over the pair's contact points in a step).
 
 An execution **succeeds** when every goal holds, no box the plan does not move moved, and no
 unintended contact is deeper than `CONTACT_DEPTH_TOLERANCE` (1 mm).
@@ -63,7 +64,8 @@ class Outcome:
     ``boxes``: one row per box, ``box``, ``moved`` (by the plan), ``planned_x/y/z`` and ``sim_x/y/z``
     (m), ``error`` (their distance), ``displacement`` (of a box the plan does not move, from its free
     motion; NaN for the others) and ``disturbed``. ``contacts``: the unintended contacts, ``t``,
-    ``t_end`` (s), ``action``, ``geom_a`` (the robot's), ``geom_b``, ``depth`` (m), ``force`` (N)."""
+    ``t_end`` (s), ``action``, ``geom_a`` (the robot's, else the box's), ``geom_b`` (the obstacle, for a
+    box), ``depth`` (m), ``force`` (N)."""
 
     goals: pd.DataFrame
     boxes: pd.DataFrame
@@ -220,8 +222,8 @@ def planned_positions(run: RunData, scene: Scene, t: float) -> dict[str, np.ndar
 
 def unintended_contacts(run: RunData, scene: Scene, contact_log: pd.DataFrame) -> pd.DataFrame:
     """The robot's contacts (rows ``t, geom_a, geom_b, depth, force`` per contact point and step, as
-    `Simulation.contact_log` gives them) with anything but the boxes its actions handle then, one row
-    per contact of a geom pair (module docstring)."""
+    `Simulation.contact_log` gives them) with anything but the boxes its actions handle then, and the
+    boxes' contacts with obstacles, one row per contact of a geom pair (module docstring)."""
     columns = ["t", "t_end", "action", "geom_a", "geom_b", "depth", "force"]
     if contact_log.empty:
         return pd.DataFrame(columns=columns)

@@ -2,15 +2,15 @@
 
 The plant is built from the same URDF as the planning model (``data/robots/iiwa7.urdf``: IIWA7 and the
 WSG-50 gripper, whose fingers are rigid links at their URDF pose) with `mujoco.MjSpec`, placed at the
-scene's robot base pose, plus the scene: a floor at z = 0, tables and bins as static geometry, the belt
-as a body on a slide joint whose motion is prescribed (`SimModel.belt_travel`: the simulation sets its
-position and velocity before every step), and every box as a free body whose mass is the box
-catalogue's (`sydebo.scenes.box_body`). Each box has a weld to the last link, off until a hold switches
-it on (`sydebo.sim.simulation`). A held box does not collide with the robot. Contacts of the robot
-with itself are off (the collision spheres overlap at the joints); robot-scene, box-scene and box-box
-contacts are on. Every geom has a name: the robot's ``<link>_collision_<k>`` (the URDF link it belongs
-to, e.g. ``wsg_50_finger_left_collision_0``), the boxes' ``<box>_geom``, the tables' and bins' their
-scene names (``bin_0_wall_x+``), ``belt_surface`` and ``floor``.
+scene's robot base pose, plus the scene: a floor at z = 0, tables, bins and the scene's obstacles as
+static geometry, the belt as a body on a slide joint whose motion is prescribed (`SimModel.belt_travel`:
+the simulation sets its position and velocity before every step), and every box as a free body whose
+mass is the box catalogue's (`sydebo.scenes.box_body`). Each box has a weld to the last link, off until
+a hold switches it on (`sydebo.sim.simulation`). A held box does not collide with the robot. Contacts
+of the robot with itself are off (the collision spheres overlap at the joints); robot-scene, box-scene
+and box-box contacts are on. Every geom has a name: the robot's ``<link>_collision_<k>`` (the URDF link
+it belongs to, e.g. ``wsg_50_finger_left_collision_0``), the boxes' ``<box>_geom``, the tables',
+obstacles' and bins' their scene names (``bin_0_wall_x+``), ``belt_surface`` and ``floor``.
 
 **Disturbances** (`sydebo.sim.Disturbance`): the plant is the true world. Belt speed scale and delay
 set the belt's prescribed motion; box offsets move the boxes' start poses against the scene's (an
@@ -38,7 +38,7 @@ import numpy as np
 
 from ..config import setting, validate
 from ..robot import RobotModel, load_robot
-from ..scenes import FALLBACK_BOX_DENSITY, Box, Scene, box_body
+from ..scenes import FALLBACK_BOX_DENSITY, Box, OrientedBox, Scene, box_body
 from ..spatial import yaw_quaternion
 from .disturbance import Disturbance
 from .errors import SimError
@@ -98,6 +98,7 @@ class SimModel:
     start_boxes: dict[str, Box]  # the boxes as they really start (the scene's, moved by the applied offsets)
     box_offsets: dict[str, tuple[float, float, float]]  # (dx, dy, dyaw) applied per box, after clipping
     robot_geoms: np.ndarray  # bool per geom: part of the robot
+    obstacle_geoms: np.ndarray  # bool per geom: one of the scene's obstacles
     disturbance: Disturbance
     base_position: np.ndarray
     base_yaw: float
@@ -230,15 +231,15 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
         world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1], rgba=[0.8, 0.8, 0.8, 1],
                        contype=STATIC_BIT, conaffinity=ROBOT_BIT | BOX_BIT)
 
-        def slab(body, name, centre, size, top, thickness, yaw, rgba):
-            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX,
-                          size=[size[0] / 2, size[1] / 2, thickness / 2],
-                          pos=[centre[0], centre[1], top - thickness / 2], quat=yaw_quaternion(yaw), rgba=rgba,
+        def static_box(body, name, solid: OrientedBox, rgba):
+            body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in solid.size],
+                          pos=list(solid.centre), quat=yaw_quaternion(solid.yaw), rgba=rgba,
                           contype=STATIC_BIT, conaffinity=ROBOT_BIT | BOX_BIT, friction=[1.0, 0.005, 0.0001])
 
         for table in scene.tables:
-            slab(world, table.name, table.centre, table.size, table.top_z, table.thickness, table.yaw,
-                 [0.6, 0.45, 0.3, 1])
+            static_box(world, table.name, table.solid(), [0.6, 0.45, 0.3, 1])
+        for obstacle in scene.obstacles:
+            static_box(world, obstacle.name, obstacle.solid(), [0.65, 0.65, 0.65, 1])
         if scene.belt is not None:
             belt = scene.belt
             belt_velocity = disturbance.belt_speed_scale * np.array(belt.velocity, dtype=float)
@@ -247,7 +248,7 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
             axis = np.array(belt.velocity, dtype=float) / speed if speed > 0 else np.array([0.0, 1.0, 0.0])
             body = world.add_body(name="belt", pos=[0, 0, 0])
             body.add_joint(name="belt_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis.tolist(), damping=[0, 0, 0])
-            slab(body, "belt_surface", belt.centre, belt.size, belt.top_z, belt.thickness, belt.yaw, [0.2, 0.2, 0.2, 1])
+            static_box(body, "belt_surface", belt.solid(), [0.2, 0.2, 0.2, 1])
             body.mass = BELT_MASS
             body.inertia = [BELT_MASS] * 3
             body.explicitinertial = True
@@ -283,6 +284,9 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
                        "eq": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, f"hold_{name}"),
                        "geom": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, box_geom_name(name))}
     belt_joint = jid("belt_slide") if scene is not None and scene.belt is not None else -1
+    obstacle_geoms = np.zeros(model.ngeom, dtype=bool)
+    for obstacle in scene.obstacles if scene is not None else ():
+        obstacle_geoms[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, obstacle.name)] = True
     limits = robot.effort_limit.numpy() if config.torque_limits is None else np.asarray(config.torque_limits, float)
     if limits.shape != (robot.nq,) or np.any(limits <= 0):
         raise SimError(f"torque_limits must be {robot.nq} positive values, got {limits}")
@@ -293,6 +297,7 @@ def build_model(scene=None, config: SimConfig = SimConfig(), robot: RobotModel |
         belt_qvel=int(model.jnt_dofadr[belt_joint]) if belt_joint >= 0 else None,
         belt_velocity=belt_velocity, belt_delay=disturbance.belt_delay, belt_boxes=belt_boxes,
         start_boxes=starts, box_offsets=applied, robot_geoms=(model.geom_contype & ROBOT_BIT) > 0,
+        obstacle_geoms=obstacle_geoms,
         disturbance=disturbance, base_position=base_position, base_yaw=base_yaw,
         fingertip_sites=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in FINGERTIPS),
         tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, robot.tcp_frame),

@@ -28,7 +28,6 @@ import torch
 
 from ..planner import PlannerConfig, Telemetry, make_query, resolve_to_modes
 from ..planner.assembly import action_segment
-from ..planner.pieces import Payloads, Stage2Blocks
 from ..planner.results import EdgeSolution, SegmentSolution
 from ..planner.stage2 import Refinement, refine_path
 from ..query import BoxPlacement, MotionRequest, RobotState, WorldState
@@ -65,8 +64,7 @@ class Replanner:
         self.query = make_query(scene, robot, self.config, seed)
         self.robot = robot
         self.stage1_modes = resolve_to_modes(robot, 1)
-        self.stage2 = Refinement(self.query, self.config, resolve_to_modes(robot, 2), Stage2Blocks.for_robot(robot),
-                                 Payloads(self.query))
+        self.stage2 = Refinement.for_query(self.query, self.config)
         self.telemetry = Telemetry()
         self.before = self._replay()
 

@@ -7,8 +7,8 @@ step, an executor (or `sydebo.sim.track`, which is built on it) calls
   feed-forward acceleration ``qdd_ff`` and the box the plan holds (or None); it may change at any step
   (a new plan's remainder);
 * `Simulation.step`: the controller's torque, clipped at the limits, held over one `mujoco.mj_step`;
-* `Simulation.state`: the true state, arm joints, box poses and velocities, the robot's contacts in
-  the last step.
+* `Simulation.state`: the true state, arm joints, box poses and velocities, the robot's and the
+  obstacles' contacts in the last step.
 
 **Controller** (the paper's, notes §7.4): ``tau = M(q) (qdd_ff + kp (q_ref - q) + kd (qd_ref - qd)) +
 b(q, qd)``, M and b from the controller's own model (`ControllerModel`: the URDF without the scene,
@@ -26,8 +26,9 @@ only if the gripper's centre (the robot's TCP frame) is then inside it within
 whatever it carries, and friction carries the boxes on it. Boxes that start on a running belt start
 with its velocity.
 
-**Contacts.** After every step the contacts of robot geoms are logged (the robot geom first, the time
-of the step's start, penetration depth in m, normal force in N from `mujoco.mj_contactForce`):
+**Contacts.** After every step the contacts of robot geoms, and of boxes with the scene's obstacles
+(which nothing should touch), are logged (the robot's or the box's geom first, the time of the step's
+start, penetration depth in m, normal force in N from `mujoco.mj_contactForce`):
 `Simulation.contact_log` is the whole execution's, `state().contacts` the last step's.
 """
 
@@ -51,8 +52,8 @@ SETTLE_WINDOW = 0.1  # s: the settled boxes' velocities are their mean over this
 
 @dataclasses.dataclass(frozen=True)
 class Contact:
-    """One contact point of a robot geom (``geom_a``) with another geom at time ``t`` (s): its
-    penetration ``depth`` (m, >= 0) and normal ``force`` (N)."""
+    """One contact point of a robot geom (``geom_a``) with another geom, or of a box (``geom_a``) with an
+    obstacle, at time ``t`` (s): its penetration ``depth`` (m, >= 0) and normal ``force`` (N)."""
 
     t: float
     geom_a: str
@@ -79,7 +80,7 @@ class GraspAttempt:
 class SimState:
     """The true simulated state at time ``t`` (s). Poses are world xyz (m) then the unit quaternion
     (w, x, y, z); velocities linear (m/s) then angular (rad/s), both in world axes. ``held``: the box
-    welded to the gripper (None: none). ``contacts``: the robot's contacts in the last step."""
+    welded to the gripper (None: none). ``contacts``: the robot's and the obstacles' contacts in the last step."""
 
     t: float
     q: np.ndarray
@@ -134,7 +135,7 @@ class Simulation:
         self.held: str | None = None  # the box the commands hold ...
         self.welded: str | None = None  # ... and the box the gripper really holds (None when the grasp missed)
         self.grasps: list[GraspAttempt] = []
-        self._contacts: list[tuple[float, int, int, float, float]] = []  # t, robot geom, other geom, depth, force
+        self._contacts: list[tuple[float, int, int, float, float]] = []  # t, geom a, geom b, depth, force
         self._last_contacts: list[Contact] = []
 
     # -- commanding ----------------------------------------------------------------------------
@@ -220,16 +221,17 @@ class Simulation:
     def _log_contacts(self, t: float) -> None:
         import mujoco
 
-        data, robot = self.data, self.plant.robot_geoms
+        data, robot, obstacle = self.data, self.plant.robot_geoms, self.plant.obstacle_geoms
         self._last_contacts = []
         if data.ncon == 0:
             return
         pairs = data.contact.geom[: data.ncon]
-        hits = np.flatnonzero(robot[pairs[:, 0]] | robot[pairs[:, 1]])
+        logged = robot | obstacle
+        hits = np.flatnonzero(logged[pairs[:, 0]] | logged[pairs[:, 1]])
         force = np.empty(6)
         for i in hits:
             a, b = (int(g) for g in pairs[i])
-            if not robot[a]:
+            if obstacle[a] or (robot[b] and not robot[a]):
                 a, b = b, a
             mujoco.mj_contactForce(self.model, data, int(i), force)
             record = (t, a, b, max(0.0, -float(data.contact.dist[i])), float(force[0]))
@@ -267,8 +269,9 @@ class Simulation:
         return SimState(self.t, self.q, self.qd, poses, velocities, self.welded, list(self._last_contacts))
 
     def contact_log(self) -> pd.DataFrame:
-        """Every contact point of a robot geom in every step so far: ``t`` (the step's start, s),
-        ``geom_a`` (the robot's), ``geom_b``, ``depth`` (m), ``force`` (N, normal)."""
+        """Every contact point of a robot geom or an obstacle in every step so far: ``t`` (the step's
+        start, s), ``geom_a`` (the robot's, else the box's), ``geom_b`` (the obstacle, for a box),
+        ``depth`` (m), ``force`` (N, normal)."""
         rows = [(t, self.plant.geom_name(a), self.plant.geom_name(b), depth, force)
                 for t, a, b, depth, force in self._contacts]
         return pd.DataFrame(rows, columns=list(CONTACT_COLUMNS))

@@ -7,7 +7,9 @@ Maths. With blocks b = 1..nb, each a convex set C_b for a selection S_b of x (kn
     xbar_b^{p+1} = Pi_{C_b}(S_b x^{p+1} + w_b^p)                                         (projection blocks)
     w_b^{p+1}    = w_b^p + S_b x^{p+1} - xbar_b^{p+1}
 
-(the same with u for control blocks). The DDP block is `sydebo.to.ddp` warm-started from the
+(the same with u for control blocks; a block may restrict its proximal term to some knots,
+`ProjectionBlock.proximal_knots`: the collision block's is on where its projection has moved a knot, w != 0).
+The DDP block is `sydebo.to.ddp` warm-started from the
 previous iterate, with the proximal terms as extra quadratic costs. A block with rho = 0 is off: it
 adds no cost and keeps w = 0 (its projection and residual are still reported), so with every rho = 0
 this is one plain DDP solve, the paper's stage 1, identical to `solve_ddp`.
@@ -135,12 +137,16 @@ def _bind(problem: OCProblem, blocks, x, u, warm_start, x_bar_init, u_bar_init, 
 
 def _proximal(problem: OCProblem, bound: list[_Bound], x, u, idx) -> Proximal:
     """rho/2 ||S x - (xbar - w)||^2 summed over the active blocks, for the problems ``idx``."""
-    wx, wu = torch.zeros_like(x[:, :1]), torch.zeros_like(u[:, :1])
+    per_knot = any(b.block.active and b.block.proximal_knots(b.w[idx]) is not None for b in bound)
+    wx, wu = (torch.zeros_like(x), torch.zeros_like(u)) if per_knot else (torch.zeros_like(x[:, :1]), torch.zeros_like(u[:, :1]))
     tx, tu = torch.zeros_like(x), torch.zeros_like(u)
     for b in bound:
         if not b.block.active:
             continue
         rho = b.effective_rho()[idx][:, None]  # [b, 1, k]
+        knots = b.block.proximal_knots(b.w[idx])
+        if knots is not None:
+            rho = rho * knots  # [b, K, k]
         weight, target = (wx, tx) if b.block.variable == "x" else (wu, tu)
         weight[..., b.sl] += rho
         target[..., b.sl] += rho * (b.z[idx] - b.w[idx])

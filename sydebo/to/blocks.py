@@ -53,6 +53,12 @@ class ProjectionBlock:
     def project(self, z: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
+    def proximal_knots(self, w: torch.Tensor) -> torch.Tensor | None:
+        """[B, K, 1] bool: the knots where the DDP block gets this block's proximal term, given the scaled
+        dual w ``[B, K, k]``; None: every knot (a box). A block whose set most knots are far inside (the
+        collision block) returns the knots its projection has moved, so it does not damp the others."""
+        return None
+
     def check_inside(self, z: torch.Tensor, what: str, tol: float = 1e-9) -> None:
         """Raise ValueError naming the first problem/entry of z ``[B, k]`` that lies outside the set."""
         gap = (z - self.project(z[:, None])[:, 0]).abs()

@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from coal_oracle import plan_clearance
 from sydebo.planner import PlannerConfig, plan
 from sydebo.scenes import generate_conveyor_scene, load_scene
 from sydebo.search import SearchConfig
@@ -126,6 +127,8 @@ def test_real_clutter_refined(robot, pin_model, pin_data):
     check_dynamics_per_knot(result, robot, pin_model, pin_data, every=8)
     check_limits(result, robot)
     check_boxes_on_tables(scene, result, {"box_0": "table_1", "box_5": "table_1", **{f"box_{i}": "table_2" for i in range(1, 5)}})
+    worst = plan_clearance(result, scene, robot, 0.005)  # coal on the URDF's exact geometry, every knot
+    assert worst[0] >= -2e-4, worst
 
 
 @pytest.mark.slow
@@ -160,6 +163,11 @@ def test_real_conveyor_refined(robot, pin_model, pin_data):
     bin_0 = next(b for b in scene.bins if b.name == "bin_0")
     local = np.abs(push.object_poses["box_4"][-1, :2] - np.array(bin_0.centre))
     assert local[0] < bin_0.size[1] / 2 and local[1] < bin_0.size[0] / 2
+    # coal on the URDF's exact geometry, every knot: within 1 mm of the margin. Lifting away from box_1 just
+    # released in bin_1, the left finger passes 4.5 mm from it; the planner bounds that pair by what the
+    # piece's first knot has by the finger's sphere cover, which lies inside the margin there
+    worst = plan_clearance(result, scene, robot, 0.005)
+    assert worst[0] >= -1e-3, worst
 
 
 @pytest.mark.slow

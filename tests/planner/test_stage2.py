@@ -1,15 +1,15 @@
 """Stage 2: refined pieces are dynamically consistent (our RK4 and Pinocchio's), inside the limits, pieces
 that cannot meet the velocity box are refused before ADMM, pieces too close to the scene are rejected."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 import torch
 
-from sydebo.planner import SegmentSolution, make_query
+from sydebo.planner import make_query
 from sydebo.planner.pieces import too_short
-from sydebo.planner.stage2 import clearance, too_close
+from sydebo.planner.avoidance import Geometries
+from sydebo.planner.stage2 import _too_close
 
 from .helpers import QUICK, check_dynamics_per_knot, check_limits
 
@@ -36,15 +36,17 @@ def test_segments_too_short_for_the_velocity_box_are_rejected_before_admm(scene,
 
 
 def test_refined_pieces_too_close_to_the_scene_are_rejected(scene, robot):
-    """Stage 2 checks a refined piece's knots with the query's clearance check: a move that dips the gripper
-    3 cm into table_2 between two clear ends is named with the obstacle, clearance and time; a descent whose
-    last knot is its lowest (a grasp or placement reaching its contact) is allowed down to that knot."""
+    """Stage 2 checks a refined piece's knots with the collision model, every pair: a move that dips the
+    gripper 3 cm into table_2 between two clear ends is named with the link, the obstacle, the distance and
+    the time; a descent whose last knot is its lowest (a grasp or placement reaching its contact) keeps no
+    less than that knot has, and is allowed."""
     from sydebo.kinematics import inverse_kinematics
     from sydebo.query import MotionSegment
     from sydebo.query.geometry import gripper_rotation
 
     query = make_query(scene, robot, QUICK, seed=0)
     world, _ = query.initial_state()
+    geometries = Geometries(query)
     table = next(t for t in scene.tables if t.name == "table_2")
 
     def ik(z, seed=None):
@@ -59,21 +61,23 @@ def test_refined_pieces_too_close_to_the_scene_are_rejected(scene, robot):
     high = ik(table.top_z + 0.3)
     low = ik(table.top_z - 0.03, seed=high)
 
-    def piece(path, checked):
+    def check(path):
         q = torch.stack(path)
-        x = torch.cat((q, torch.zeros_like(q)), -1)
         N = len(path) - 1
-        segment = MotionSegment("(test)", "move", "free", q[0], q[-1], x[0, 7:], x[-1, 7:], N, 0.1, 2.0, None, 0.1, 40.0,
-                                False, None, checked)
-        solution = SegmentSolution(segment, "free", x, torch.zeros(N, 7, dtype=x.dtype), 0.0, "converged", 0.0)
-        return dataclasses.replace(solution, clearance=clearance(solution, world, query))
+        segment = MotionSegment("(test)", "move", "free", q[0], q[-1], torch.zeros(7, dtype=q.dtype), torch.zeros(7, dtype=q.dtype),
+                                N, 0.1, 2.0, None, 0.1, 40.0, False, None, True)
+        record, inside = geometries(segment, world, None).check(q, 0.005)
+        return (record if bool(inside.any()) else None), record
 
     s = torch.linspace(0.0, 1.0, 6, dtype=high.dtype)
     down = [high + si * (low - high) for si in s]
-    dip = piece(down + down[-2::-1], checked=False)
-    reason = too_close(dip)
-    assert reason is not None and reason.startswith("the gripper comes within -0.03") and "of table_2 at t = 2.50 s" in reason
-    assert dip.clearance["clearance"] < -0.03 and dip.clearance["allowed"] == pytest.approx(-0.005)
-    assert too_close(piece(down, checked=False)) is None and too_close(piece(down, checked=True)) is None
-    clear = piece(down[:3] + down[2::-1], checked=True)  # stays 18 cm above the table
-    assert too_close(clear) is None and clear.clearance["clearance"] > 0.15
+    close, record = check(down + down[-2::-1])
+    assert close is not None and close["obstacle"] == "table_2" and close["t"] == pytest.approx(2.5)
+    assert close["part"].startswith("wsg_50") and close["clearance"] < -0.03 and close["allowed"] == 0.005
+    reason = _too_close(close)
+    assert reason.startswith(f"{close['part']} comes within -") and "of table_2 at t = 2.50 s" in reason
+    assert "5.0 mm required" in reason
+    close, record = check(down)  # ends in the table: allowed no deeper than its last knot
+    assert close is None and record["allowed"] == pytest.approx(record["clearance"], abs=1e-9)
+    close, record = check(down[:3] + down[2::-1])  # stays 18 cm above the table
+    assert close is None and record["clearance"] > 0.1

@@ -1,6 +1,7 @@
 """The MuJoCo plant: its free dynamics are the planning model's, its sites the planning kinematics',
-the controller's model carries the payload; names, the floor and the belt."""
+the controller's model carries the payload; names, the floor, the belt and the obstacles."""
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -105,6 +106,27 @@ def test_belt_carries_its_boxes():
         np.testing.assert_allclose(state.box_velocities[box.name][:3], scene.belt.velocity, atol=1e-4)
     assert state.box_poses["box_0"][1] - scene.box("box_0").position[1] == pytest.approx(0.33, abs=1e-3)
     assert simulation.contact_log().empty  # the arm, held at Q_HOME, touched nothing
+
+
+def test_an_obstacle_is_a_static_box_nothing_may_touch(pillar_scene, smooth_run):
+    """A scene obstacle is a static box at its pose and size; a box dropped onto it is an unintended
+    contact of the box with the obstacle."""
+    (pillar,) = pillar_scene.obstacles
+    simulation = sim.Simulation(pillar_scene, q0=Q_HOME)
+    plant, data = simulation.plant, simulation.data
+    (geom,) = np.flatnonzero(plant.obstacle_geoms)
+    assert plant.geom_name(geom) == "pillar"
+    np.testing.assert_allclose(plant.model.geom_size[geom], [0.1, 0.06, 0.1], atol=1e-12)  # MuJoCo's half sizes
+    np.testing.assert_allclose(data.geom_xpos[geom], pillar.centre, atol=1e-12)
+    c, s = math.cos(pillar.yaw), math.sin(pillar.yaw)
+    np.testing.assert_allclose(data.geom_xmat[geom].reshape(3, 3), [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-12)
+    start, half_height = plant.boxes["box_1"]["qpos"], pillar_scene.box("box_1").size[2] / 2
+    data.qpos[start: start + 3] = (*pillar.centre[:2], pillar.solid().z_range()[1] + half_height + 0.01)  # 1 cm above
+    for _ in range(300):
+        simulation.step()
+    contacts = sim.evaluate_outcome(smooth_run, pillar_scene, simulation.state(), simulation.contact_log()).contacts
+    assert contacts[["geom_a", "geom_b"]].values.tolist() == [["box_1_geom", "pillar"]]
+    assert contacts["force"].iloc[0] > 0.5  # box_1's weight, 1.2 N, rests on it
 
 
 def test_the_simulator_loads_no_planning_layer():
