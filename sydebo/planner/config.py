@@ -30,7 +30,7 @@ STAGE2_ADMM_ITERATIONS = 1000
 @dataclasses.dataclass(frozen=True)
 class CollisionConfig:
     """Collision avoidance in stage 2. ``margin`` (m): the least distance every active pair keeps, at
-    every knot. ``block``: the DDP-ADMM collision block (off: refined pieces are only checked, so a
+    every knot. ``block``: the collision constraint in DDP-ADMM (off: refined pieces are only checked, so a
     piece whose warm start collides is rejected). ``reach`` (m): the block holds the pairs that come within
     this of their required distance in the warm start (the others are checked afterwards, and a piece that
     comes too close through one of them is solved once more with it). ``rho``: the block's penalty.

@@ -3,8 +3,8 @@
 Every segment of the path is solved by DDP-ADMM in order, each from the refined end of the one before
 (so the plan is continuous), warm-started from stage 1: free pieces and carrying pieces (the held box
 merged into the arm) by `pieces.refine_segment`, a push stroke in its contact mode by
-`push.refine_push`, each with its collision block (`avoidance`), and then checked against the scene with every
-pair of the collision model. A piece that cannot meet its velocity box, does not converge, starts outside a
+`push.refine_push`, each with its collision constraint (`avoidance`), and then checked against the scene
+with every pair of the collision model. A piece that cannot meet its velocity box, does not converge, starts outside a
 limit box or comes closer to the scene than the margin rejects the path with the reason (link, obstacle,
 time); the search then goes on to the next-best goal (the paper's fallback).
 """

@@ -8,8 +8,8 @@ Maths. With blocks b = 1..nb, each a convex set C_b for a selection S_b of x (kn
     w_b^{p+1}    = w_b^p + S_b x^{p+1} - xbar_b^{p+1}
 
 (the same with u for control blocks; a block may restrict its proximal term to some knots,
-`ProjectionBlock.proximal_knots`: the collision block's is on where its projection has moved a knot, w != 0).
-The DDP block is `sydebo.to.ddp` warm-started from the
+`ProjectionBlock.proximal_knots`: the linearised collision block's is on where its projection has moved
+a knot, w != 0). The DDP block is `sydebo.to.ddp` warm-started from the
 previous iterate, with the proximal terms as extra quadratic costs. A block with rho = 0 is off: it
 adds no cost and keeps w = 0 (its projection and residual are still reported), so with every rho = 0
 this is one plain DDP solve, the paper's stage 1, identical to `solve_ddp`.

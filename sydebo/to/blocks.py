@@ -56,7 +56,7 @@ class ProjectionBlock:
     def proximal_knots(self, w: torch.Tensor) -> torch.Tensor | None:
         """[B, K, 1] bool: the knots where the DDP block gets this block's proximal term, given the scaled
         dual w ``[B, K, k]``; None: every knot (a box). A block whose set most knots are far inside (the
-        collision block) returns the knots its projection has moved, so it does not damp the others."""
+        linearised collision block) returns the knots its projection has moved, so it does not damp the others."""
         return None
 
     def check_inside(self, z: torch.Tensor, what: str, tol: float = 1e-9) -> None:

@@ -195,3 +195,5 @@ def test_small_conveyor_throw_lands_in_the_far_bin(robot):
     check_limits(result, robot)
     assert result.continuity(atol=1e-9) == []
     check_throws_land(scene, result, robot)
+    worst = plan_clearance(result, scene, robot, 0.005)  # coal on the URDF's exact geometry, every knot
+    assert worst[0] >= -2e-4, worst
