@@ -53,7 +53,7 @@ class PieceGeometry:
         allowed = required_distances(distance[0], distance[-1], margin)
         short = torch.where(torch.isfinite(distance), allowed - distance, -torch.inf)  # > 0: inside
         if not short.numel() or not bool(torch.isfinite(short).any()):
-            return None, torch.zeros(len(self.pairs.part), dtype=torch.bool)
+            return None, torch.zeros(len(self.pairs.part), dtype=torch.bool, device=distance.device)
         k, p = divmod(int(short.argmax()), short.shape[1])
         record = {"clearance": float(distance[k, p]), "allowed": float(allowed[p]), "part": self.pairs.part[p],
                   "obstacle": self.pairs.obstacle_name[p], "t": float(self.times[k])}

@@ -123,11 +123,12 @@ def _avoiding(piece: SegmentSolution, x: torch.Tensor, carried, world, stage1: E
 
 def _held_pairs(constraint, geometry: PieceGeometry) -> torch.Tensor:
     """[P] bool: the geometry's pairs that ``constraint`` (or None) holds."""
+    device = geometry.pairs.sphere.device
     if constraint is None:
-        return torch.zeros(len(geometry.pairs.part), dtype=torch.bool)
-    chosen = {(int(s), int(o)) for s, o in zip(constraint.pairs.sphere, constraint.pairs.obstacle)}
-    return torch.tensor([(int(s), int(o)) in chosen for s, o in zip(geometry.pairs.sphere, geometry.pairs.obstacle)],
-                        dtype=torch.bool)
+        return torch.zeros(len(geometry.pairs.part), dtype=torch.bool, device=device)
+    chosen = {(int(s), int(o)) for s, o in zip(constraint.pairs.sphere.tolist(), constraint.pairs.obstacle.tolist())}
+    return torch.tensor([(s, o) in chosen for s, o in zip(geometry.pairs.sphere.tolist(), geometry.pairs.obstacle.tolist())],
+                        dtype=torch.bool, device=device)
 
 
 def _refine_piece(piece: SegmentSolution, x: torch.Tensor, carried, world, stage1: EdgeSolution, stage2: Refinement,

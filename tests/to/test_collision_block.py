@@ -35,8 +35,9 @@ def block_in_the_way(model, q_middle):
     """A 12 x 12 x 10 cm box under the gripper's base at the middle knot q_middle ``[7]``, its top 1 cm below
     the centre of the base's sphere cover."""
     spheres = [s for s, part in enumerate(model.sphere_part) if part == "wsg_50_base"]
-    centre = model.sphere_centres(q_middle)[spheres].mean(0) + torch.tensor([0.0, 0.0, -0.06], dtype=F64)
-    return ObstacleSet(("block",), centre[None], torch.eye(3, dtype=F64)[None], torch.tensor([[0.12, 0.12, 0.1]], dtype=F64))
+    to = dict(dtype=F64, device=q_middle.device)
+    centre = model.sphere_centres(q_middle)[spheres].mean(0) + torch.tensor([0.0, 0.0, -0.06], **to)
+    return ObstacleSet(("block",), centre[None], torch.eye(3, **to)[None], torch.tensor([[0.12, 0.12, 0.1]], **to))
 
 
 def two_knot_solves(model):
@@ -158,3 +159,24 @@ def test_bad_collision_constraints_are_reported(model):
         CollisionConstraint(model, obstacles, pairs, torch.zeros(3, dtype=F64))
     with pytest.raises(CollisionError, match="rho must be > 0"):
         CollisionConstraint(model, obstacles, pairs, torch.zeros(len(pairs.part), dtype=F64), rho=0.0)
+
+
+@pytest.mark.gpu
+def test_cuda_solve_equals_the_cpu_one(robot):
+    """The two-knot solve with the model, obstacles and problem on CUDA ends where the CPU's does."""
+    results = []
+    for device in ("cpu", "cuda"):
+        model = load_collision_model(robot.to(device=device), torch.eye(4, dtype=F64, device=device))
+        eye = torch.eye(7, dtype=F64, device=device)
+        problem = OCProblem(None, torch.tensor(START, dtype=F64, device=device), torch.tensor(GOAL, dtype=F64, device=device),
+                            2, 1.0, Q=torch.zeros(7, dtype=F64, device=device), R=torch.ones(7, dtype=F64, device=device),
+                            Qf=torch.full((7,), 1e3, dtype=F64, device=device), model=LinearModel(eye, eye),
+                            state_layout={"q": slice(0, 7)})
+        free = solve_ddp(problem)
+        obstacles = block_in_the_way(model, free.x[0, 1])
+        constraint = collision_constraint(model, obstacles, model.pairs(obstacles), free.x[0], margin=MARGIN)
+        results.append(solve_admm_avoiding(problem, [], constraint, ADMMOptions(max_iterations=500), x_init=free.x,
+                                           u_init=free.u))
+    cpu, cuda = results
+    assert cuda.x.device.type == "cuda" and cuda.status == cpu.status
+    assert (cuda.x.cpu() - cpu.x).abs().max() <= 1e-8
