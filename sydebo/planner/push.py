@@ -22,8 +22,8 @@ from ..robot import RobotModel
 from ..scenes import box_body
 from ..to import MODES as TO_MODES
 from ..to import ADMMOptions, OCProblem, cubic_warm_start
-from ..to.contact import FrictionConeBlock, gripper_point, push_problem, solve_contact
 from ..to.collision_block import CollisionConstraint
+from ..to.contact import FrictionConeBlock, gripper_point, push_problem, solve_contact
 from ..to.problem import PAPER_Q, PAPER_QF
 from .pieces import Stage2Blocks, admm, limit_excess, residual_histories
 from .results import PushContact, SegmentSolution, Telemetry
@@ -103,10 +103,10 @@ def refine_push(piece: SegmentSolution, x0: torch.Tensor, query: GeometricQuery,
                 constraint: CollisionConstraint | None = None) -> SegmentSolution:
     """DDP-ADMM of a push stroke from the refined arm state ``x0`` (module docstring); ``world``: the world
     before the action, ``request``: the push's query answer, ``constraint``: the stroke's collision
-    constraint. Warm start: the stage-1 arm solution (free
-    motion) lifted to the push state (`lift_to_push`); if that does not converge, the cubic joint-space
-    interpolation to the end pose, lifted the same way. x0's λ is 0: the gripper does not touch the box
-    before the stroke (only intervals' forces are recorded)."""
+    constraint. Warm start: the stage-1 arm solution (free motion) lifted to the push state
+    (`lift_to_push`); if that does not converge, the cubic joint-space interpolation to the end pose,
+    lifted the same way. x0's λ is 0: the gripper does not touch the box before the stroke (only
+    intervals' forces are recorded)."""
     robot = query.robot
     problem, start, target = _stroke_problem(piece, x0, query, world, request)
     x_stage1 = piece.x.clone()
