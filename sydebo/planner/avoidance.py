@@ -45,13 +45,18 @@ class PieceGeometry:
         """The collision constraint for the warm start q ``[K, n]`` (`sydebo.to.collision_block.collision_constraint`)."""
         return collision_constraint(self.model, self.obstacles, self.pairs, q, config.margin, config.reach, config.rho, keep)
 
+    def shortfall(self, q: torch.Tensor, margin: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(distances d [K, P], required distances r [P] (`required_distances` with ``margin``), r - d [K, P],
+        -inf for inactive pairs: > 0 inside the bound) of the piece at q ``[K, n]``."""
+        distance = signed_distances(self.model, self.obstacles, self.pairs, q)  # [K, P]
+        required = required_distances(distance[0], distance[-1], margin)
+        return distance, required, torch.where(torch.isfinite(distance), required - distance, -torch.inf)
+
     def check(self, q: torch.Tensor, margin: float) -> tuple[dict | None, torch.Tensor]:
         """The refined piece q ``[K, n]`` against every pair: (the pair that comes closest to its required
         distance, {"clearance", "allowed", "part", "obstacle", "t"} (m, s), None without pairs; the [P] mask
         of the pairs inside it by more than ``ACCEPT_TOLERANCE``)."""
-        distance = signed_distances(self.model, self.obstacles, self.pairs, q)  # [K, P]
-        allowed = required_distances(distance[0], distance[-1], margin)
-        short = torch.where(torch.isfinite(distance), allowed - distance, -torch.inf)  # > 0: inside
+        distance, allowed, short = self.shortfall(q, margin)
         if not short.numel() or not bool(torch.isfinite(short).any()):
             return None, torch.zeros(len(self.pairs.part), dtype=torch.bool, device=distance.device)
         k, p = divmod(int(short.argmax()), short.shape[1])
@@ -59,18 +64,16 @@ class PieceGeometry:
                   "obstacle": self.pairs.obstacle_name[p], "t": float(self.times[k])}
         return record, (short > ACCEPT_TOLERANCE).any(0)
 
-
-def soft_cost(geometry: PieceGeometry, q: torch.Tensor, distance: float, weight: float) -> float:
-    """Stage 1's soft collision cost of a piece at q ``[K, n]`` (the geometry's knots): ``weight`` times the
-    sum over knots and pairs of max(0, r - d)^2, r = ``distance`` or what the first or last knot has if less."""
-    d = signed_distances(geometry.model, geometry.obstacles, geometry.pairs, q)  # [K, P]
-    d = torch.where(torch.isfinite(d), d, torch.inf)
-    required = required_distances(d[0], d[-1], distance)
-    return weight * float((required - d).clamp_min(0.0).square().sum())
+    def soft_cost(self, q: torch.Tensor, distance: float, weight: float) -> float:
+        """Stage 1's soft collision cost of the piece at q ``[K, n]`` (the geometry's knots): ``weight`` times
+        the sum over knots and pairs of max(0, r - d)^2, r = ``distance`` or what the first or last knot has
+        if less."""
+        return weight * float(self.shortfall(q, distance)[2].clamp_min(0.0).square().sum())
 
 
 def _box_poses(world, times: np.ndarray, skip: set, to: dict) -> dict[str, torch.Tensor]:
-    """Every box of ``world`` but ``skip`` as poses [K, 7] (position, quaternion w, x, y, z) at ``times``."""
+    """Every box of ``world`` but ``skip`` and the held one as poses [K, 7] (position, quaternion w, x, y, z)
+    at ``times``."""
     poses = {}
     for name, placement in world.boxes.items():
         if name in skip or placement.where == "gripper":
@@ -113,9 +116,8 @@ class Geometries:
         skip = {held.name} if held is not None else set()
         if pushed and segment.box is not None:
             skip.add(segment.box)
-        exclude = tuple(box.name for box in self._query.scene.boxes if box.name in skip or box.name not in world.boxes
-                        or world.boxes[box.name].where == "gripper")
         poses = _box_poses(world, times, skip, to)
+        exclude = tuple(box.name for box in self._query.scene.boxes if box.name not in poses)  # not where the scene has it
         obstacles = scene_obstacles(self._query.scene, poses, torch.as_tensor(times, **to), exclude=exclude, **to)
         pairs = model.pairs(obstacles)
         if segment.box is not None and not segment.clears_own_box and segment.box in obstacles.names:

@@ -18,6 +18,7 @@ from ..symbolic import problem_from_scene
 from ..symbolic.errors import SymbolicError
 from ..threads import on_library_threads
 from .assembly import solution_segments
+from .avoidance import Geometries
 from .config import PlannerConfig, resolve_to_modes
 from .results import Plan, ProgressFn, Telemetry
 from .stage1 import edge_costs
@@ -113,12 +114,13 @@ def _search(task, query: GeometricQuery, config: PlannerConfig, n_solutions: int
     """The searches run ([(subtask, result)]), the candidate plans [(subtasks, solutions, cost)] and the
     overall status."""
     robot = query.robot
-    stage2 = Refinement.for_query(query, config)
-    collision = (config.collision, stage2.geometries) if config.collision is not None else None
+    geometries = Geometries(query)
+    collision = (config.collision, geometries) if config.collision is not None else None
     costs = functools.partial(edge_costs, query=query, modes=resolve_to_modes(robot, 1), options=config.ddp,
                               telemetry=telemetry, collision=collision)
     refine = None
     if config.refine:
+        stage2 = Refinement.for_query(query, config, geometries)
         refine = functools.partial(refine_path, stage2=stage2, telemetry=telemetry)
     search_config = dataclasses.replace(config.search, n_solutions=n_solutions)
     root = Root(query.initial_state())

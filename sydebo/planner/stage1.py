@@ -13,7 +13,7 @@ import numpy as np
 from ..query import GeometricQuery, batch_segments
 from ..search import EdgeCost
 from ..to import DDPOptions, OCProblem, solve_ddp
-from .avoidance import Geometries, soft_cost
+from .avoidance import Geometries
 from .config import CollisionConfig
 from .results import EdgeSolution, SegmentSolution, Telemetry
 
@@ -60,15 +60,14 @@ def _solve_batches(alive, query: GeometricQuery, modes, options: DDPOptions, tel
 
 
 def _with_collision_costs(solved, alive, world, config: CollisionConfig, geometries: Geometries):
-    """Every solved piece with its soft collision cost (`avoidance.soft_cost` on every
+    """Every solved piece with its soft collision cost (`PieceGeometry.soft_cost` on every
     ``stage1_stride``-th knot and the last), in the world before its action."""
     costed = {}
     for (r, s), piece in solved.items():
         knots = np.unique(np.append(np.arange(0, piece.segment.N + 1, config.stage1_stride), piece.segment.N))
         carried = alive[r].world.held or world.held
         geometry = geometries(piece.segment, world, carried, knots=knots)
-        q = piece.x[knots, :geometry.model.robot.nq]
-        cost = soft_cost(geometry, q, config.stage1_distance, config.stage1_weight)
+        cost = geometry.soft_cost(piece.x[knots, :geometry.model.robot.nq], config.stage1_distance, config.stage1_weight)
         costed[r, s] = dataclasses.replace(piece, collision_cost=cost)
     return costed
 

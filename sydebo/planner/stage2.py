@@ -17,7 +17,7 @@ import torch
 
 from ..query import GeometricQuery
 from ..search import RefineResult
-from .avoidance import Geometries, PieceGeometry
+from .avoidance import Geometries
 from .config import CARRYING, PlannerConfig, resolve_to_modes
 from .pieces import Payloads, Stage2Blocks, refine_segment, too_short
 from .push import refine_push
@@ -38,11 +38,12 @@ class Refinement:
     geometries: Geometries
 
     @classmethod
-    def for_query(cls, query: GeometricQuery, config: PlannerConfig) -> "Refinement":
-        """Stage 2 of ``query``'s scene and robot with ``config``."""
+    def for_query(cls, query: GeometricQuery, config: PlannerConfig, geometries: Geometries | None = None) -> "Refinement":
+        """Stage 2 of ``query``'s scene and robot with ``config`` (``geometries``: the scene's pieces' collision
+        geometry, when it is already built)."""
         robot = query.robot
         return cls(query, config, resolve_to_modes(robot, 2), Stage2Blocks.for_robot(robot), Payloads(query),
-                   Geometries(query))
+                   geometries or Geometries(query))
 
 
 def refine_path(path, stage2: Refinement, telemetry: Telemetry) -> RefineResult:
@@ -113,22 +114,11 @@ def _avoiding(piece: SegmentSolution, x: torch.Tensor, carried, world, stage1: E
         record, inside = geometry.check(refined.x[:, :nq], collision.margin)
         refined = dataclasses.replace(refined, clearance=record)
         close = record if bool(inside.any()) else None
-        held = _held_pairs(constraint, geometry)
-        if close is None or constraint is None or not (inside & ~held).any():
+        if close is None or constraint is None or not (inside & ~constraint.selected).any():
             return refined, close
-        keep = inside | held
+        keep = inside | constraint.selected
         telemetry.counts["stage2_collision_resolves"] += 1
     return refined, close
-
-
-def _held_pairs(constraint, geometry: PieceGeometry) -> torch.Tensor:
-    """[P] bool: the geometry's pairs that ``constraint`` (or None) holds."""
-    device = geometry.pairs.sphere.device
-    if constraint is None:
-        return torch.zeros(len(geometry.pairs.part), dtype=torch.bool, device=device)
-    chosen = {(int(s), int(o)) for s, o in zip(constraint.pairs.sphere.tolist(), constraint.pairs.obstacle.tolist())}
-    return torch.tensor([(s, o) in chosen for s, o in zip(geometry.pairs.sphere.tolist(), geometry.pairs.obstacle.tolist())],
-                        dtype=torch.bool, device=device)
 
 
 def _refine_piece(piece: SegmentSolution, x: torch.Tensor, carried, world, stage1: EdgeSolution, stage2: Refinement,

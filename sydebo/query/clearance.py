@@ -26,8 +26,8 @@ from .transits import insert_transit, next_candidate
 
 logger = logging.getLogger(__name__)
 
-# How far (m) a trajectory bent or refined from a checked one may come below its allowed clearance: the arm
-# drifts up to 2.9 mm while the fingers open on a placed box (measured on the clutter plan's releases).
+# How far (m) a trajectory bent from a checked one (the executor's bends) may come below its allowed
+# clearance: the arm drifts up to 2.9 mm while the fingers open on a placed box (the clutter plan's releases).
 CLEARANCE_TOLERANCE = 0.005
 # Rounds of giving a failing move a transit or moving its transit to the next candidate (there are three).
 _CLEARANCE_ROUNDS = 3

@@ -137,14 +137,12 @@ def _bind(problem: OCProblem, blocks, x, u, warm_start, x_bar_init, u_bar_init, 
 
 def _proximal(problem: OCProblem, bound: list[_Bound], x, u, idx) -> Proximal:
     """rho/2 ||S x - (xbar - w)||^2 summed over the active blocks, for the problems ``idx``."""
-    per_knot = any(b.block.active and b.block.proximal_knots(b.w[idx]) is not None for b in bound)
+    active = [(b, b.block.proximal_knots(b.w[idx])) for b in bound if b.block.active]
+    per_knot = any(knots is not None for _, knots in active)
     wx, wu = (torch.zeros_like(x), torch.zeros_like(u)) if per_knot else (torch.zeros_like(x[:, :1]), torch.zeros_like(u[:, :1]))
     tx, tu = torch.zeros_like(x), torch.zeros_like(u)
-    for b in bound:
-        if not b.block.active:
-            continue
+    for b, knots in active:
         rho = b.effective_rho()[idx][:, None]  # [b, 1, k]
-        knots = b.block.proximal_knots(b.w[idx])
         if knots is not None:
             rho = rho * knots  # [b, K, k]
         weight, target = (wx, tx) if b.block.variable == "x" else (wu, tu)

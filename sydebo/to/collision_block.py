@@ -65,7 +65,8 @@ class CollisionConstraint:
     """d_p(q_k) >= required_p,k for the ``pairs`` of ``model`` against ``obstacles`` (module docstring).
 
     ``required`` (m) is ``[P]`` or ``[K, P]``; it may be negative (a pair already in contact at the piece's
-    ends keeps no less than it has there: `collision_constraint`). ``rho``: the ADMM penalty of its block."""
+    ends keeps no less than it has there: `collision_constraint`). ``rho``: the ADMM penalty of its block.
+    ``selected``: [P'] bool over the pairs it was chosen from (`collision_constraint`), None when given."""
 
     model: CollisionModel
     obstacles: ObstacleSet
@@ -74,6 +75,7 @@ class CollisionConstraint:
     rho: float = RHO_POSITION
     name: str = "collision"
     candidates: int = CANDIDATES
+    selected: torch.Tensor | None = None
 
     def __post_init__(self):
         required = torch.as_tensor(self.required)
@@ -193,14 +195,14 @@ def collision_constraint(model: CollisionModel, obstacles: ObstacleSet, pairs: C
         raise CollisionError(f"the collision reach must be >= 0 m, got {reach}")
     distance = signed_distances(model, obstacles, pairs, q)  # [K, P]
     required = required_distances(distance[0], distance[-1], margin)
-    chosen = torch.isfinite(distance).all(0) & ((distance - required).amin(0) < reach)
+    selected = torch.isfinite(distance).all(0) & ((distance - required).amin(0) < reach)
     if keep is not None:
-        chosen |= keep
-    chosen = chosen.nonzero().squeeze(1)
+        selected |= keep
+    chosen = selected.nonzero().squeeze(1)
     active = pairs.active[..., chosen] if pairs.active.ndim else pairs.active
     subset = CollisionPairs(pairs.sphere[chosen], pairs.obstacle[chosen], tuple(pairs.part[i] for i in chosen.tolist()),
                             tuple(pairs.obstacle_name[i] for i in chosen.tolist()), active)
-    return CollisionConstraint(model, obstacles, subset, required[chosen], rho)
+    return CollisionConstraint(model, obstacles, subset, required[chosen], rho, selected=selected)
 
 
 def solve_admm_avoiding(problem: OCProblem, blocks: list[ProjectionBlock], constraint: CollisionConstraint,
